@@ -1,0 +1,1 @@
+//! The `flow` command line, as a library so that plugin crates can start it.
