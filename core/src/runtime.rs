@@ -1,0 +1,390 @@
+//! The runtime: drives the frames of a source through a checked graph.
+//!
+//! Frames go in batches. Within a batch each node runs in topological order: a
+//! stateless node on all frames of the batch at once (rayon), a stateful node on one
+//! frame after the other, in frame order. A node's output depends only on its inputs,
+//! its seed and (for stateful nodes) the frames before, so results are the same for
+//! any thread count and batch size.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+use serde_json::Value as Json;
+
+use crate::check::{CheckedGraph, CheckedNode, SOURCE_ID, TRAIN_ID};
+use crate::diag::{Diagnostic, Report};
+use crate::plugin::{
+    BuildContext, BuiltNode, FinishContext, FrameContext, FrameInfo, FrameSource, Inputs, Mode, Node,
+    NodeError, Outputs, StatefulNode,
+};
+use crate::registry::Registry;
+use crate::seed::{frame_seed, node_seed};
+use crate::truth::Truth;
+use crate::value::Value;
+
+/// Called after each batch with (frames done, frames in all).
+pub type ProgressFn = dyn Fn(usize, usize) + Send + Sync;
+
+/// How to run a graph.
+#[derive(Clone)]
+pub struct RunOptions {
+    /// Worker threads (1 runs everything on the calling thread's pool of one).
+    pub threads: usize,
+    /// Where results go (`--out`); `summary.json` is written there.
+    pub out_dir: Option<PathBuf>,
+    /// Progress callback.
+    pub progress: Option<Arc<ProgressFn>>,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            threads: rayon::current_num_threads(),
+            out_dir: None,
+            progress: None,
+        }
+    }
+}
+
+/// Timing statistics of one node over a run.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct TimingStats {
+    /// Frames timed.
+    pub count: usize,
+    /// Mean, ms.
+    pub mean_ms: f64,
+    /// Median, ms.
+    pub p50_ms: f64,
+    /// 95th percentile (nearest rank), ms.
+    pub p95_ms: f64,
+}
+
+impl TimingStats {
+    /// Statistics of a list of durations in ms.
+    pub fn of(ms: &[f64]) -> TimingStats {
+        if ms.is_empty() {
+            return TimingStats { count: 0, mean_ms: 0.0, p50_ms: 0.0, p95_ms: 0.0 };
+        }
+        let mut s = ms.to_vec();
+        s.sort_by(f64::total_cmp);
+        let rank = |q: f64| s[((q * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1];
+        TimingStats {
+            count: s.len(),
+            mean_ms: s.iter().sum::<f64>() / s.len() as f64,
+            p50_ms: rank(0.5),
+            p95_ms: rank(0.95),
+        }
+    }
+}
+
+/// What a run produced: the content of `summary.json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunSummary {
+    /// Graph name.
+    pub graph: String,
+    /// Graph seed.
+    pub seed: u64,
+    /// Frames processed.
+    pub frames: usize,
+    /// Threads used.
+    pub threads: usize,
+    /// Metrics reported by nodes at the end of the run, by node id.
+    pub metrics: BTreeMap<String, Json>,
+    /// Timing statistics by node id (the source's under `source`).
+    pub timings: BTreeMap<String, TimingStats>,
+}
+
+/// Why a run stopped.
+#[derive(Debug)]
+pub enum RunError {
+    /// The graph could not be set up (a node failed to build, a source failed to open).
+    Setup(Report),
+    /// A node failed on a frame, or at the end of the stream.
+    Failed(String),
+}
+
+impl std::fmt::Display for RunError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RunError::Setup(r) => write!(f, "{r}"),
+            RunError::Failed(m) => write!(f, "error: {m}"),
+        }
+    }
+}
+
+impl std::error::Error for RunError {}
+
+enum Exec {
+    Stateless(Box<dyn Node>),
+    Stateful(Mutex<(Box<dyn StatefulNode>, Option<String>)>),
+}
+
+struct FrameState {
+    index: usize,
+    slots: Vec<Option<Value>>,
+    truth: Option<Arc<Truth>>,
+    timings: Vec<(String, f64)>,
+}
+
+/// Runs a checked graph to the end of its source.
+pub fn run(graph: &CheckedGraph, registry: &Registry, opts: &RunOptions) -> Result<RunSummary, RunError> {
+    let threads = opts.threads.max(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| RunError::Failed(format!("cannot start {threads} threads: {e}")))?;
+    pool.install(|| Runner::new(graph, registry, opts)?.run(threads))
+}
+
+struct Runner<'a> {
+    graph: &'a CheckedGraph,
+    opts: &'a RunOptions,
+    source: Box<dyn FrameSource>,
+    source_id: &'static str,
+    nodes: Vec<Exec>,
+}
+
+fn frame_label(info: &FrameInfo) -> String {
+    match &info.path {
+        Some(p) => format!("frame `{}` ({})", info.name, p.display()),
+        None => format!("frame `{}`", info.name),
+    }
+}
+
+impl<'a> Runner<'a> {
+    fn new(graph: &'a CheckedGraph, registry: &Registry, opts: &'a RunOptions) -> Result<Self, RunError> {
+        let spec = &graph.spec;
+        let mut report = Report::default();
+        let ctx = |id: &'a str| BuildContext {
+            node_id: id,
+            graph_name: &spec.name,
+            graph_dir: &spec.dir,
+            classes: &spec.classes,
+            seed: node_seed(spec.seed, id),
+            mode: graph.mode,
+            out_dir: opts.out_dir.as_deref(),
+        };
+        let (source_id, source_loc) = match graph.mode {
+            Mode::Run => (SOURCE_ID, spec.source.loc),
+            Mode::Train => (TRAIN_ID, spec.train.as_ref().map_or(spec.source.loc, |t| t.loc)),
+        };
+        let source = registry
+            .get(&graph.source.plugin)
+            .ok_or_else(|| format!("unknown source `{}`", graph.source.plugin))
+            .and_then(|e| e.open(graph.source.params.clone(), &ctx(source_id)));
+        let source = match source {
+            Ok(s) => Some(s),
+            Err(e) => {
+                let d = Diagnostic::new(&spec.file, source_loc, format!("cannot open the source: {e}"))
+                    .node(source_id, Some(&graph.source.plugin));
+                report.push(d);
+                None
+            }
+        };
+        let mut nodes = Vec::new();
+        for n in &graph.nodes {
+            let built = registry
+                .get(&n.plugin)
+                .ok_or_else(|| format!("unknown plugin `{}`", n.plugin))
+                .and_then(|e| e.build(n.params.clone(), &ctx(&n.id)));
+            match built {
+                Ok(BuiltNode::Stateless(b)) => nodes.push(Exec::Stateless(b)),
+                Ok(BuiltNode::Stateful(b)) => nodes.push(Exec::Stateful(Mutex::new((b, None)))),
+                Err(e) => report.push(Diagnostic::new(&spec.file, n.loc, e).node(&n.id, Some(&n.plugin))),
+            }
+        }
+        match source {
+            Some(source) if report.is_empty() => Ok(Runner { graph, opts, source, source_id, nodes }),
+            _ => Err(RunError::Setup(report)),
+        }
+    }
+
+    fn run(self, threads: usize) -> Result<RunSummary, RunError> {
+        let frames = self.source.frames().to_vec();
+        let total = frames.len();
+        let batch = (threads * 4).max(8);
+        let mut timings: Vec<Vec<f64>> = vec![Vec::with_capacity(total); self.nodes.len() + 1];
+        let mut start = 0;
+        while start < total {
+            let end = (start + batch).min(total);
+            let mut states = self.load(&frames, start..end, &mut timings[0])?;
+            for (k, node) in self.nodes.iter().enumerate() {
+                let cn = &self.graph.nodes[k];
+                let results: Vec<Result<f64, String>> = match node {
+                    Exec::Stateless(n) => states
+                        .par_iter_mut()
+                        .map(|st| self.step(cn, &frames[st.index], st, |ctx, inp| n.process(ctx, inp)))
+                        .collect(),
+                    Exec::Stateful(m) => {
+                        let mut guard = m.lock().map_err(|_| RunError::Failed(format!("node `{}` panicked earlier", cn.id)))?;
+                        let (n, last_seq) = &mut *guard;
+                        let mut out = Vec::with_capacity(states.len());
+                        for st in states.iter_mut() {
+                            let info = &frames[st.index];
+                            if last_seq.as_ref().is_some_and(|s| *s != info.sequence) {
+                                n.reset();
+                            }
+                            *last_seq = Some(info.sequence.clone());
+                            out.push(self.step(cn, info, st, |ctx, inp| n.process(ctx, inp)));
+                        }
+                        out
+                    }
+                };
+                for r in results {
+                    timings[k + 1].push(r.map_err(RunError::Failed)?);
+                }
+            }
+            start = end;
+            if let Some(p) = &self.opts.progress {
+                p(end, total);
+            }
+        }
+        self.finish(total, threads, timings)
+    }
+
+    fn load(&self, frames: &[FrameInfo], range: std::ops::Range<usize>, times: &mut Vec<f64>) -> Result<Vec<FrameState>, RunError> {
+        let seed = self.graph.spec.seed;
+        let loaded: Vec<_> = range
+            .into_par_iter()
+            .map(|i| {
+                let t = Instant::now();
+                let f = self.source.load(i, frame_seed(seed, self.source_id, i));
+                (i, f, t.elapsed().as_secs_f64() * 1e3)
+            })
+            .collect();
+        let mut states = Vec::with_capacity(loaded.len());
+        for (i, f, ms) in loaded {
+            let f = f.map_err(|e| {
+                RunError::Failed(format!("source `{}` failed on {}: {e}", self.graph.source.plugin, frame_label(&frames[i])))
+            })?;
+            if let Err(e) = f.cloud.check_consistent() {
+                return Err(RunError::Failed(format!("source `{}` gave an inconsistent cloud for {}: {e}", self.graph.source.plugin, frame_label(&frames[i]))));
+            }
+            times.push(ms);
+            let mut slots = vec![None; self.graph.slots];
+            slots[0] = Some(Value::from(f.cloud));
+            states.push(FrameState {
+                index: i,
+                slots,
+                truth: f.truth.map(Arc::new),
+                timings: vec![(SOURCE_ID.to_string(), ms)],
+            });
+        }
+        Ok(states)
+    }
+
+    /// Runs one node on one frame and stores its outputs; returns the time taken in ms.
+    fn step<F>(&self, cn: &CheckedNode, info: &FrameInfo, st: &mut FrameState, f: F) -> Result<f64, String>
+    where
+        F: FnOnce(&FrameContext, &Inputs) -> Result<Outputs, NodeError>,
+    {
+        let spec = &self.graph.spec;
+        let fail = |m: &str| format!("node `{}` ({}) failed on {}: {m}", cn.id, cn.plugin, frame_label(info));
+        let inputs = Inputs {
+            slots: cn.inputs.iter().map(|(name, slot)| (*name, slot.and_then(|s| st.slots[s].as_ref()))).collect(),
+        };
+        let ctx = FrameContext {
+            node_id: &cn.id,
+            index: st.index,
+            name: &info.name,
+            sequence: &info.sequence,
+            path: info.path.as_deref(),
+            seed: frame_seed(spec.seed, &cn.id, st.index),
+            truth: st.truth.as_deref(),
+            classes: &spec.classes,
+            out_dir: self.opts.out_dir.as_deref(),
+            timings_ms: &st.timings,
+        };
+        let t = Instant::now();
+        let out = f(&ctx, &inputs).map_err(|e| fail(&e.message))?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        drop(inputs);
+        for (name, _) in &out.values {
+            if !cn.outputs.iter().any(|(n, _, _)| n == name) {
+                return Err(fail(&format!("produced `{name}`, which is not one of its outputs")));
+            }
+        }
+        for (name, ty, slot) in &cn.outputs {
+            match out.get(name) {
+                Some(v) if v.port_type() == *ty => st.slots[*slot] = Some(v.clone()),
+                Some(v) => return Err(fail(&format!("output `{name}` should be {ty} but is {}", v.port_type()))),
+                None => return Err(fail(&format!("did not produce its output `{name}`"))),
+            }
+        }
+        st.timings.push((cn.id.clone(), ms));
+        Ok(ms)
+    }
+
+    fn finish(self, frames: usize, threads: usize, timings: Vec<Vec<f64>>) -> Result<RunSummary, RunError> {
+        let spec = &self.graph.spec;
+        let mut metrics = BTreeMap::new();
+        for (k, node) in self.nodes.iter().enumerate() {
+            let cn = &self.graph.nodes[k];
+            let ctx = FinishContext {
+                node_id: &cn.id,
+                frames,
+                classes: &spec.classes,
+                out_dir: self.opts.out_dir.as_deref(),
+            };
+            let m = match node {
+                Exec::Stateless(n) => n.finish(&ctx),
+                Exec::Stateful(m) => match m.lock() {
+                    Ok(mut g) => g.0.finish(&ctx),
+                    Err(_) => Err(NodeError::new("panicked earlier")),
+                },
+            }
+            .map_err(|e| RunError::Failed(format!("node `{}` ({}) failed at the end of the stream: {}", cn.id, cn.plugin, e.message)))?;
+            if let Some(m) = m {
+                metrics.insert(cn.id.clone(), serde_json::to_value(m).unwrap_or(Json::Null));
+            }
+        }
+        let mut stats = BTreeMap::new();
+        stats.insert(self.source_id.to_string(), TimingStats::of(&timings[0]));
+        for (k, cn) in self.graph.nodes.iter().enumerate() {
+            stats.insert(cn.id.clone(), TimingStats::of(&timings[k + 1]));
+        }
+        let summary = RunSummary {
+            graph: spec.name.clone(),
+            seed: spec.seed,
+            frames,
+            threads,
+            metrics,
+            timings: stats,
+        };
+        let json = serde_json::to_value(&summary).unwrap_or(Json::Null);
+        for (k, node) in self.nodes.iter().enumerate() {
+            let r = match node {
+                Exec::Stateless(n) => n.after_run(&json),
+                Exec::Stateful(m) => match m.lock() {
+                    Ok(mut g) => g.0.after_run(&json),
+                    Err(_) => Err(NodeError::new("panicked earlier")),
+                },
+            };
+            r.map_err(|e| RunError::Failed(format!("node `{}` failed after the run: {}", self.graph.nodes[k].id, e.message)))?;
+        }
+        if let Some(dir) = &self.opts.out_dir {
+            let path = dir.join("summary.json");
+            let text = serde_json::to_string_pretty(&json).unwrap_or_default();
+            crate::fsutil::write_atomic(&path, text.as_bytes())
+                .map_err(|e| RunError::Failed(format!("cannot write {}: {e}", path.display())))?;
+        }
+        Ok(summary)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::TimingStats;
+
+    #[test]
+    fn timing_percentiles_use_nearest_rank() {
+        let ms: Vec<f64> = (1..=20).map(f64::from).collect();
+        let s = TimingStats::of(&ms);
+        assert_eq!((s.count, s.mean_ms, s.p50_ms, s.p95_ms), (20, 10.5, 10.0, 19.0));
+        assert_eq!(TimingStats::of(&[]).count, 0);
+    }
+}

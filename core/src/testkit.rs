@@ -1,0 +1,409 @@
+//! Test helpers, not features: a synthetic source and trivial nodes that the engine's
+//! own tests (and the CLI's) use before any real plugin exists. All are in the `test`
+//! family so they never pass for real algorithms.
+
+use std::sync::Arc;
+
+use rand::Rng;
+use schemars::JsonSchema;
+use serde::Deserialize;
+
+use crate::cloud::PointCloud;
+use crate::objects::{Object, Objects};
+use crate::plugin::{
+    BuildContext, BuiltNode, FinishContext, FrameContext, FrameInfo, FrameSource, Inputs, Node, NodeResult,
+    Outputs, ParamIssue, Params, Plugin, PortSpec, Source, SourceFrame, StatefulNode,
+};
+use crate::registry::Registry;
+use crate::seed::rng;
+use crate::truth::Truth;
+use crate::value::{Metrics, PortType};
+
+/// Registers every test helper.
+pub fn register(r: &mut Registry) {
+    r.add_source(Frames);
+    r.add(Pass);
+    r.add(Jitter);
+    r.add(Count);
+    r.add(Split);
+    r.add(Join);
+    r.add(Fail);
+}
+
+/// Parameters of `test.frames`.
+#[derive(Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FramesParams {
+    /// Frames to produce.
+    #[serde(default = "default_frames")]
+    #[schemars(range(min = 0, max = 1_000_000))]
+    pub frames: usize,
+    /// Points per frame.
+    #[serde(default = "default_points")]
+    #[schemars(range(min = 0, max = 10_000_000))]
+    pub points: usize,
+    /// Frames per sequence (0: one sequence).
+    #[serde(default)]
+    pub per_sequence: usize,
+    /// Side of the cube the points fill.
+    #[serde(default = "default_side")]
+    #[schemars(range(min = 0.0), extend("unit" = "m"))]
+    pub side_m: f64,
+}
+
+fn default_frames() -> usize {
+    4
+}
+fn default_points() -> usize {
+    100
+}
+fn default_side() -> f64 {
+    1.0
+}
+
+impl Params for FramesParams {}
+
+/// `test.frames`: random points in a cube, with per-point truth, seeded per frame.
+pub struct Frames;
+
+struct FramesSource {
+    infos: Vec<FrameInfo>,
+    points: usize,
+    side: f32,
+}
+
+impl Source for Frames {
+    type Params = FramesParams;
+    fn name(&self) -> &'static str {
+        "test.frames"
+    }
+    fn doc(&self) -> &'static str {
+        "test helper: random points in a cube, seeded per frame"
+    }
+    fn open(&self, p: FramesParams, _: &BuildContext) -> Result<Box<dyn FrameSource>, String> {
+        let infos = (0..p.frames)
+            .map(|i| FrameInfo {
+                name: format!("frame_{i:06}"),
+                sequence: if p.per_sequence == 0 { String::new() } else { format!("seq_{:02}", i / p.per_sequence) },
+                path: None,
+            })
+            .collect();
+        Ok(Box::new(FramesSource { infos, points: p.points, side: p.side_m as f32 }))
+    }
+}
+
+impl FrameSource for FramesSource {
+    fn frames(&self) -> &[FrameInfo] {
+        &self.infos
+    }
+    fn load(&self, _index: usize, seed: u64) -> Result<SourceFrame, String> {
+        let mut r = rng(seed);
+        let points = (0..self.points)
+            .map(|_| [0, 1, 2].map(|_| r.random::<f32>() * self.side))
+            .collect();
+        let instance = (0..self.points).map(|i| (i % 3) as i32 - 1).collect();
+        Ok(SourceFrame {
+            cloud: PointCloud::from_points(points),
+            truth: Some(Truth { instance: Some(instance), class: None, objects: Vec::new() }),
+        })
+    }
+}
+
+/// No parameters.
+#[derive(Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct NoParams {}
+
+impl Params for NoParams {}
+
+fn cloud_in() -> Vec<PortSpec> {
+    vec![PortSpec::new("cloud", PortType::Cloud, "input cloud")]
+}
+fn cloud_out() -> Vec<PortSpec> {
+    vec![PortSpec::new("cloud", PortType::Cloud, "output cloud")]
+}
+
+/// `test.pass`: passes its cloud through unchanged.
+pub struct Pass;
+
+impl Plugin for Pass {
+    type Params = NoParams;
+    fn name(&self) -> &'static str {
+        "test.pass"
+    }
+    fn doc(&self) -> &'static str {
+        "test helper: passes the cloud through"
+    }
+    fn inputs(&self) -> Vec<PortSpec> {
+        cloud_in()
+    }
+    fn outputs(&self) -> Vec<PortSpec> {
+        cloud_out()
+    }
+    fn build(&self, _: NoParams, _: &BuildContext) -> Result<BuiltNode, String> {
+        Ok(BuiltNode::Stateless(Box::new(PassNode)))
+    }
+}
+
+struct PassNode;
+
+impl Node for PassNode {
+    fn process(&self, _: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
+        Ok(Outputs::new().with("cloud", inputs.cloud("cloud")?.clone()))
+    }
+}
+
+/// Parameters of `test.jitter`.
+#[derive(Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct JitterParams {
+    /// Largest shift per coordinate.
+    #[schemars(range(min = 0.0, max = 1.0), extend("unit" = "m"))]
+    pub amount_m: f64,
+}
+
+impl Params for JitterParams {}
+
+/// `test.jitter`: moves each point by a seeded random amount (checks seeding).
+pub struct Jitter;
+
+impl Plugin for Jitter {
+    type Params = JitterParams;
+    fn name(&self) -> &'static str {
+        "test.jitter"
+    }
+    fn doc(&self) -> &'static str {
+        "test helper: moves points by a seeded random amount"
+    }
+    fn inputs(&self) -> Vec<PortSpec> {
+        cloud_in()
+    }
+    fn outputs(&self) -> Vec<PortSpec> {
+        cloud_out()
+    }
+    fn build(&self, p: JitterParams, _: &BuildContext) -> Result<BuiltNode, String> {
+        Ok(BuiltNode::Stateless(Box::new(JitterNode(p.amount_m as f32))))
+    }
+}
+
+struct JitterNode(f32);
+
+impl Node for JitterNode {
+    fn process(&self, ctx: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
+        let mut r = rng(ctx.seed);
+        let mut c = PointCloud::clone(inputs.cloud("cloud")?);
+        for p in &mut c.points {
+            for v in p.iter_mut() {
+                *v += (r.random::<f32>() * 2.0 - 1.0) * self.0;
+            }
+        }
+        Ok(Outputs::new().with("cloud", c))
+    }
+}
+
+/// `test.count`: counts frames and points in order; reports a running checksum.
+pub struct Count;
+
+impl Plugin for Count {
+    type Params = NoParams;
+    fn name(&self) -> &'static str {
+        "test.count"
+    }
+    fn doc(&self) -> &'static str {
+        "test helper: counts frames and points, in frame order"
+    }
+    fn inputs(&self) -> Vec<PortSpec> {
+        cloud_in()
+    }
+    fn outputs(&self) -> Vec<PortSpec> {
+        vec![PortSpec::new("metrics", PortType::Metrics, "running counts")]
+    }
+    fn stateful(&self) -> bool {
+        true
+    }
+    fn build(&self, _: NoParams, _: &BuildContext) -> Result<BuiltNode, String> {
+        Ok(BuiltNode::Stateful(Box::new(CountNode::default())))
+    }
+}
+
+#[derive(Default)]
+struct CountNode {
+    frames: u64,
+    points: u64,
+    sequences: u64,
+    /// Order-sensitive hash of every coordinate seen.
+    checksum: u64,
+    order: Vec<String>,
+}
+
+impl StatefulNode for CountNode {
+    fn process(&mut self, ctx: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
+        let c = inputs.cloud("cloud")?;
+        self.frames += 1;
+        self.points += c.len() as u64;
+        for p in &c.points {
+            for v in p {
+                self.checksum = self.checksum.rotate_left(5) ^ u64::from(v.to_bits());
+            }
+        }
+        self.order.push(ctx.name.to_string());
+        let mut m = Metrics::new();
+        m.insert("frames".into(), self.frames.into());
+        Ok(Outputs::new().with("metrics", m))
+    }
+    fn reset(&mut self) {
+        self.sequences += 1;
+    }
+    fn finish(&mut self, _: &FinishContext) -> NodeResult<Option<Metrics>> {
+        let mut m = Metrics::new();
+        m.insert("frames".into(), self.frames.into());
+        m.insert("points".into(), self.points.into());
+        m.insert("resets".into(), self.sequences.into());
+        m.insert("checksum".into(), format!("{:016x}", self.checksum).into());
+        m.insert("order".into(), self.order.clone().into());
+        Ok(Some(m))
+    }
+}
+
+/// Parameters of `test.split`.
+#[derive(Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SplitParams {
+    /// Points per object.
+    #[serde(default = "default_chunk")]
+    #[schemars(range(min = 1))]
+    pub chunk: usize,
+}
+
+fn default_chunk() -> usize {
+    10
+}
+
+impl Params for SplitParams {
+    fn validate(&self) -> Vec<ParamIssue> {
+        if self.chunk > 1_000_000 {
+            vec![ParamIssue::new("chunk", "at most 1000000 points per object")]
+        } else {
+            Vec::new()
+        }
+    }
+}
+
+/// `test.split`: cuts the cloud into objects of `chunk` consecutive points.
+pub struct Split;
+
+impl Plugin for Split {
+    type Params = SplitParams;
+    fn name(&self) -> &'static str {
+        "test.split"
+    }
+    fn doc(&self) -> &'static str {
+        "test helper: cuts the cloud into objects of consecutive points"
+    }
+    fn inputs(&self) -> Vec<PortSpec> {
+        cloud_in()
+    }
+    fn outputs(&self) -> Vec<PortSpec> {
+        vec![
+            PortSpec::new("objects", PortType::Objects, "one object per chunk"),
+            PortSpec::new("rest", PortType::Cloud, "the input cloud"),
+        ]
+    }
+    fn build(&self, p: SplitParams, _: &BuildContext) -> Result<BuiltNode, String> {
+        Ok(BuiltNode::Stateless(Box::new(SplitNode(p.chunk))))
+    }
+}
+
+struct SplitNode(usize);
+
+impl Node for SplitNode {
+    fn process(&self, _: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
+        let c = inputs.cloud("cloud")?;
+        let items = (0..c.len())
+            .collect::<Vec<_>>()
+            .chunks(self.0)
+            .map(|ix| Object::from_indices(c, ix.to_vec()))
+            .collect();
+        let objects = Objects { cloud: Arc::clone(c), items };
+        Ok(Outputs::new().with("objects", objects).with("rest", c.clone()))
+    }
+}
+
+/// `test.join`: takes a cloud and objects; outputs the object count as metrics.
+pub struct Join;
+
+impl Plugin for Join {
+    type Params = NoParams;
+    fn name(&self) -> &'static str {
+        "test.join"
+    }
+    fn doc(&self) -> &'static str {
+        "test helper: joins a cloud and objects into metrics"
+    }
+    fn inputs(&self) -> Vec<PortSpec> {
+        vec![
+            PortSpec::new("cloud", PortType::Cloud, "a cloud"),
+            PortSpec::new("objects", PortType::Objects, "objects"),
+        ]
+    }
+    fn outputs(&self) -> Vec<PortSpec> {
+        vec![PortSpec::new("metrics", PortType::Metrics, "counts")]
+    }
+    fn build(&self, _: NoParams, _: &BuildContext) -> Result<BuiltNode, String> {
+        Ok(BuiltNode::Stateless(Box::new(JoinNode)))
+    }
+}
+
+struct JoinNode;
+
+impl Node for JoinNode {
+    fn process(&self, _: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
+        let mut m = Metrics::new();
+        m.insert("points".into(), inputs.cloud("cloud")?.len().into());
+        m.insert("objects".into(), inputs.objects("objects")?.items.len().into());
+        Ok(Outputs::new().with("metrics", m))
+    }
+}
+
+/// Parameters of `test.fail`.
+#[derive(Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FailParams {
+    /// Index of the frame to fail on.
+    pub at_frame: usize,
+}
+
+impl Params for FailParams {}
+
+/// `test.fail`: fails on one frame (checks error reporting).
+pub struct Fail;
+
+impl Plugin for Fail {
+    type Params = FailParams;
+    fn name(&self) -> &'static str {
+        "test.fail"
+    }
+    fn doc(&self) -> &'static str {
+        "test helper: fails on the given frame"
+    }
+    fn inputs(&self) -> Vec<PortSpec> {
+        cloud_in()
+    }
+    fn outputs(&self) -> Vec<PortSpec> {
+        cloud_out()
+    }
+    fn build(&self, p: FailParams, _: &BuildContext) -> Result<BuiltNode, String> {
+        Ok(BuiltNode::Stateless(Box::new(FailNode(p.at_frame))))
+    }
+}
+
+struct FailNode(usize);
+
+impl Node for FailNode {
+    fn process(&self, ctx: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
+        if ctx.index == self.0 {
+            return Err(format!("asked to fail on frame {}", self.0).into());
+        }
+        Ok(Outputs::new().with("cloud", inputs.cloud("cloud")?.clone()))
+    }
+}

@@ -1,0 +1,324 @@
+//! Command-line parsing and the subcommands.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use clap::{Parser, Subcommand};
+use flow_core::check::{CheckedGraph, check};
+use flow_core::diag::{Loc, Report};
+use flow_core::plugin::Mode;
+use flow_core::registry::{PluginInfo, Registry};
+use flow_core::runtime::{RunError, RunOptions, RunSummary, run};
+use flow_core::spec::{self, GraphSpec, SourceSpec};
+use flow_core::svalue::{Entry, SKind, SValue};
+
+/// Exit status of a run that failed on a frame.
+const EXIT_FAILED: i32 = 1;
+/// Exit status of a graph, file or command line that did not pass the checks.
+const EXIT_INVALID: i32 = 2;
+
+#[derive(Parser)]
+#[command(name = "flow", version, about = "Graph runtime for 3-D perception pipelines")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args)]
+struct GraphArgs {
+    /// The graph file (YAML, or RON with a `.ron` extension).
+    graph: PathBuf,
+    /// Override a parameter: `node.param=value` (`source.` and `train.` for the sources).
+    #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
+    set: Vec<String>,
+    /// Read frames from a file or a folder of frames instead of the graph's source.
+    #[arg(long, value_name = "PATH")]
+    input: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a graph over its source (or `--input`).
+    Run {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// Write results and `summary.json` into this folder.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long, value_name = "N")]
+        threads: Option<usize>,
+        /// Print count, mean, p50 and p95 time per node.
+        #[arg(long)]
+        profile: bool,
+    },
+    /// Check a graph without running it: every mistake, with file:line:column.
+    Check {
+        #[command(flatten)]
+        graph: GraphArgs,
+    },
+    /// List plugins with their ports and parameters.
+    Plugins {
+        /// Only this plugin.
+        name: Option<String>,
+        /// Machine-readable output with the full parameter schemas.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print a graph as Graphviz DOT or Mermaid.
+    Graph {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// Graphviz DOT.
+        #[arg(long, conflicts_with = "mermaid")]
+        dot: bool,
+        /// Mermaid flowchart.
+        #[arg(long)]
+        mermaid: bool,
+    },
+}
+
+/// Runs the CLI with the plugins of `registry`; returns the process exit status.
+pub fn main_with(registry: Registry) -> i32 {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .try_init();
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { EXIT_INVALID } else { 0 };
+        }
+    };
+    match cli.command {
+        Command::Run { graph, out, threads, profile } => cmd_run(&registry, &graph, out, threads, profile),
+        Command::Check { graph } => match load_checked(&registry, &graph, Mode::Run) {
+            Ok(g) => {
+                println!(
+                    "ok: graph `{}` ({}): source {}, {} nodes",
+                    g.spec.name,
+                    graph.graph.display(),
+                    g.source.plugin,
+                    g.nodes.len()
+                );
+                0
+            }
+            Err(code) => code,
+        },
+        Command::Plugins { name, json } => cmd_plugins(&registry, name.as_deref(), json),
+        Command::Graph { graph, dot, mermaid } => match load_checked(&registry, &graph, Mode::Run) {
+            Ok(g) => {
+                print!("{}", if mermaid && !dot { to_mermaid(&g) } else { to_dot(&g) });
+                0
+            }
+            Err(code) => code,
+        },
+    }
+}
+
+/// Loads, overrides and checks a graph; prints the report and returns the exit status on failure.
+fn load_checked(registry: &Registry, args: &GraphArgs, mode: Mode) -> Result<CheckedGraph, i32> {
+    let fail = |r: Report| {
+        eprintln!("{r}");
+        EXIT_INVALID
+    };
+    let mut spec = spec::load(&args.graph).map_err(fail)?;
+    let mut report = Report::default();
+    for s in &args.set {
+        if let Err(d) = spec.set(s) {
+            report.push(d);
+        }
+    }
+    if let Some(input) = &args.input {
+        replace_source(&mut spec, input);
+    }
+    if !report.is_empty() {
+        return Err(fail(report));
+    }
+    check(spec, registry, mode).map_err(fail)
+}
+
+/// `--input PATH`: frames come from `io.read` on that path.
+fn replace_source(spec: &mut GraphSpec, input: &Path) {
+    let params = SValue::new(SKind::Map(vec![Entry {
+        key: "path".into(),
+        loc: Loc::default(),
+        value: SValue::new(SKind::Str(input.display().to_string())),
+    }]));
+    spec.source = SourceSpec {
+        plugin: "io.read".into(),
+        plugin_loc: Loc::default(),
+        params,
+        loc: Loc::default(),
+    };
+}
+
+fn cmd_run(registry: &Registry, args: &GraphArgs, out: Option<PathBuf>, threads: Option<usize>, profile: bool) -> i32 {
+    let graph = match load_checked(registry, args, Mode::Run) {
+        Ok(g) => g,
+        Err(code) => return code,
+    };
+    let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let bar = progress_bar();
+    let progress = bar.clone().map(|b| {
+        Arc::new(move |done: usize, total: usize| {
+            b.set_length(total as u64);
+            b.set_position(done as u64);
+        }) as Arc<flow_core::runtime::ProgressFn>
+    });
+    eprintln!(
+        "flow: graph `{}` · source {} · seed {} · {} threads",
+        graph.spec.name, graph.source.plugin, graph.spec.seed, threads
+    );
+    let opts = RunOptions { threads, out_dir: out.clone(), progress };
+    let t = Instant::now();
+    let result = run(&graph, registry, &opts);
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    match result {
+        Ok(summary) => {
+            print_summary(&summary, t.elapsed().as_secs_f64(), profile);
+            if let Some(dir) = out {
+                eprintln!("flow: results in {}", dir.display());
+            }
+            0
+        }
+        Err(e @ RunError::Setup(_)) => {
+            eprintln!("{e}");
+            EXIT_INVALID
+        }
+        Err(e) => {
+            eprintln!("{e}");
+            EXIT_FAILED
+        }
+    }
+}
+
+/// A progress bar on stderr, or none when stderr is not a terminal.
+fn progress_bar() -> Option<indicatif::ProgressBar> {
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let b = indicatif::ProgressBar::new(0);
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {elapsed} (eta {eta})") {
+        b.set_style(style);
+    }
+    Some(b)
+}
+
+fn print_summary(s: &RunSummary, secs: f64, profile: bool) {
+    println!("{} frames in {:.2} s ({} threads)", s.frames, secs, s.threads);
+    for (node, m) in &s.metrics {
+        println!("{node}: {}", serde_json::to_string(m).unwrap_or_default());
+    }
+    if profile {
+        println!("{:<24} {:>7} {:>10} {:>10} {:>10}", "node", "count", "mean ms", "p50 ms", "p95 ms");
+        for (node, t) in &s.timings {
+            println!(
+                "{:<24} {:>7} {:>10.3} {:>10.3} {:>10.3}",
+                node, t.count, t.mean_ms, t.p50_ms, t.p95_ms
+            );
+        }
+    }
+}
+
+fn cmd_plugins(registry: &Registry, name: Option<&str>, json: bool) -> i32 {
+    let list: Vec<&PluginInfo> = match name {
+        Some(n) => match registry.info(n) {
+            Some(p) => vec![p],
+            None => {
+                let hint = flow_core::diag::did_you_mean(n, registry.names())
+                    .map_or(String::new(), |s| format!("; did you mean `{s}`?"));
+                eprintln!("error: unknown plugin `{n}`{hint}");
+                return EXIT_INVALID;
+            }
+        },
+        None => registry.plugins().collect(),
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&list).unwrap_or_default());
+        return 0;
+    }
+    for p in list {
+        let state = if p.stateful { ", keeps state across frames" } else { "" };
+        println!("{} ({:?}{state}): {}", p.name, p.kind, p.doc);
+        for (title, ports) in [("in", &p.inputs), ("out", &p.outputs)] {
+            for port in ports.iter() {
+                let default = if port.default { " (default)" } else { "" };
+                let opt = if title == "in" && !port.required { " (optional)" } else { "" };
+                println!("  {title:<4}{}: {}{default}{opt} — {}", port.name, port.ty, port.doc);
+            }
+        }
+        for f in &p.params {
+            let mut extra = Vec::new();
+            if let Some(d) = &f.default {
+                extra.push(format!("default {d}"));
+            } else if f.required {
+                extra.push("required".to_string());
+            }
+            match (f.min, f.max) {
+                (Some(a), Some(b)) => extra.push(format!("range [{a}, {b}]")),
+                (Some(a), None) => extra.push(format!("≥ {a}")),
+                (None, Some(b)) => extra.push(format!("≤ {b}")),
+                _ => {}
+            }
+            if let Some(u) = &f.unit {
+                extra.push(format!("unit {u}"));
+            }
+            println!("  param {}: {} [{}] — {}", f.name, f.ty, extra.join(", "), f.doc);
+        }
+    }
+    0
+}
+
+fn edges(g: &CheckedGraph) -> Vec<(String, String, String)> {
+    let mut producer = vec![(String::from("source"), String::from("cloud"))];
+    for n in &g.nodes {
+        for (port, _, slot) in &n.outputs {
+            if producer.len() <= *slot {
+                producer.resize(*slot + 1, (String::new(), String::new()));
+            }
+            producer[*slot] = (n.id.clone(), port.to_string());
+        }
+    }
+    let mut out = Vec::new();
+    for n in &g.nodes {
+        for (port, slot) in &n.inputs {
+            if let Some((from, fport)) = slot.and_then(|s| producer.get(s)) {
+                out.push((from.clone(), n.id.clone(), format!("{fport}→{port}")));
+            }
+        }
+    }
+    out
+}
+
+fn to_dot(g: &CheckedGraph) -> String {
+    let mut s = format!("digraph \"{}\" {{\n  rankdir=TB;\n  node [shape=box];\n", g.spec.name);
+    s += &format!("  \"source\" [label=\"source\\n{}\", shape=ellipse];\n", g.source.plugin);
+    for n in &g.nodes {
+        s += &format!("  \"{}\" [label=\"{}\\n{}\"];\n", n.id, n.id, n.plugin);
+    }
+    for (a, b, l) in edges(g) {
+        s += &format!("  \"{a}\" -> \"{b}\" [label=\"{l}\"];\n");
+    }
+    s + "}\n"
+}
+
+fn to_mermaid(g: &CheckedGraph) -> String {
+    let id = |s: &str| s.replace(|c: char| !c.is_ascii_alphanumeric() && c != '_', "_");
+    let mut s = String::from("flowchart TD\n");
+    s += &format!("  source([\"source<br/>{}\"])\n", g.source.plugin);
+    for n in &g.nodes {
+        s += &format!("  {}[\"{}<br/>{}\"]\n", id(&n.id), n.id, n.plugin);
+    }
+    for (a, b, l) in edges(g) {
+        s += &format!("  {} -->|{}| {}\n", id(&a), l, id(&b));
+    }
+    s
+}
