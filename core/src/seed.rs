@@ -36,6 +36,9 @@ pub fn rng(seed: u64) -> ChaCha8Rng {
 mod tests {
     use super::*;
 
+    /// `frame_seed(7, "objects", 12)` as first computed; graphs' results depend on it.
+    const PINNED: u64 = 13_966_967_855_752_011_194;
+
     #[test]
     fn seeds_differ_by_node_and_frame_and_are_stable() {
         assert_ne!(frame_seed(7, "a", 0), frame_seed(7, "b", 0));
@@ -43,6 +46,6 @@ mod tests {
         assert_ne!(frame_seed(7, "a", 0), frame_seed(8, "a", 0));
         assert_eq!(frame_seed(7, "a", 3), frame_seed(7, "a", 3));
         // Pinned so that a change of derivation (which changes every result) is noticed.
-        assert_eq!(node_seed(0, ""), 0xE220_A839_7B1D_CDAF ^ 0 ^ node_seed(0, "") ^ 0xE220_A839_7B1D_CDAF);
+        assert_eq!(frame_seed(7, "objects", 12), PINNED);
     }
 }

@@ -244,7 +244,10 @@ pub struct SyntaxError {
 
 /// Parses YAML text into a located value tree.
 pub fn parse_yaml(text: &str) -> Result<SValue, SyntaxError> {
-    match serde_saphyr::from_str::<YamlChild>(text) {
+    // YAML 1.2 booleans only: `y`, `no` or `on` are strings (an id `y` is not `true`).
+    let mut options = serde_saphyr::Options::default();
+    options.strict_booleans = true;
+    match serde_saphyr::from_str_with_options::<YamlChild>(text, options) {
         Ok(v) => Ok(v.into_svalue()),
         Err(e) => {
             let loc = e
@@ -423,6 +426,14 @@ mod tests {
         assert_eq!(r.loc, Loc::new(4, 20));
         assert_eq!(r.value.kind, SKind::Float(0.5));
         assert_eq!(items[0].get("id").unwrap().loc, Loc::new(3, 5));
+    }
+
+    #[test]
+    fn yaml_11_booleans_stay_strings() {
+        let v = parse_yaml("{id: y, in: n, on: yes, flag: true}").unwrap();
+        assert_eq!(v.get("id").unwrap().value.kind, SKind::Str("y".into()));
+        assert_eq!(v.get("on").unwrap().value.kind, SKind::Str("yes".into()));
+        assert_eq!(v.get("flag").unwrap().value.kind, SKind::Bool(true));
     }
 
     #[test]
