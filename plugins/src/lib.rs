@@ -2,7 +2,10 @@
 
 use flow_core::registry::Registry;
 
+pub mod filter;
 pub mod io;
 
 /// Registers every built-in plugin.
-pub fn register(_registry: &mut Registry) {}
+pub fn register(registry: &mut Registry) {
+    filter::register(registry);
+}
