@@ -20,7 +20,11 @@ const EXIT_FAILED: i32 = 1;
 const EXIT_INVALID: i32 = 2;
 
 #[derive(Parser)]
-#[command(name = "flow", version, about = "Graph runtime for 3-D perception pipelines")]
+#[command(
+    name = "flow",
+    version,
+    about = "Graph runtime for 3-D perception pipelines"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -96,7 +100,12 @@ pub fn main_with(registry: Registry) -> i32 {
         }
     };
     match cli.command {
-        Command::Run { graph, out, threads, profile } => cmd_run(&registry, &graph, out, threads, profile),
+        Command::Run {
+            graph,
+            out,
+            threads,
+            profile,
+        } => cmd_run(&registry, &graph, out, threads, profile),
         Command::Check { graph } => match load_checked(&registry, &graph, Mode::Run) {
             Ok(g) => {
                 println!(
@@ -111,9 +120,20 @@ pub fn main_with(registry: Registry) -> i32 {
             Err(code) => code,
         },
         Command::Plugins { name, json } => cmd_plugins(&registry, name.as_deref(), json),
-        Command::Graph { graph, dot, mermaid } => match load_checked(&registry, &graph, Mode::Run) {
+        Command::Graph {
+            graph,
+            dot,
+            mermaid,
+        } => match load_checked(&registry, &graph, Mode::Run) {
             Ok(g) => {
-                print!("{}", if mermaid && !dot { to_mermaid(&g) } else { to_dot(&g) });
+                print!(
+                    "{}",
+                    if mermaid && !dot {
+                        to_mermaid(&g)
+                    } else {
+                        to_dot(&g)
+                    }
+                );
                 0
             }
             Err(code) => code,
@@ -131,7 +151,7 @@ fn load_checked(registry: &Registry, args: &GraphArgs, mode: Mode) -> Result<Che
     let mut report = Report::default();
     for s in &args.set {
         if let Err(d) = spec.set(s) {
-            report.push(d);
+            report.push(*d);
         }
     }
     if let Some(input) = &args.input {
@@ -158,12 +178,19 @@ fn replace_source(spec: &mut GraphSpec, input: &Path) {
     };
 }
 
-fn cmd_run(registry: &Registry, args: &GraphArgs, out: Option<PathBuf>, threads: Option<usize>, profile: bool) -> i32 {
+fn cmd_run(
+    registry: &Registry,
+    args: &GraphArgs,
+    out: Option<PathBuf>,
+    threads: Option<usize>,
+    profile: bool,
+) -> i32 {
     let graph = match load_checked(registry, args, Mode::Run) {
         Ok(g) => g,
         Err(code) => return code,
     };
-    let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let threads =
+        threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let bar = progress_bar();
     let progress = bar.clone().map(|b| {
         Arc::new(move |done: usize, total: usize| {
@@ -175,7 +202,11 @@ fn cmd_run(registry: &Registry, args: &GraphArgs, out: Option<PathBuf>, threads:
         "flow: graph `{}` · source {} · seed {} · {} threads",
         graph.spec.name, graph.source.plugin, graph.spec.seed, threads
     );
-    let opts = RunOptions { threads, out_dir: out.clone(), progress };
+    let opts = RunOptions {
+        threads,
+        out_dir: out.clone(),
+        progress,
+    };
     let t = Instant::now();
     let result = run(&graph, registry, &opts);
     if let Some(b) = bar {
@@ -206,19 +237,27 @@ fn progress_bar() -> Option<indicatif::ProgressBar> {
         return None;
     }
     let b = indicatif::ProgressBar::new(0);
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {elapsed} (eta {eta})") {
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {elapsed} (eta {eta})")
+    {
         b.set_style(style);
     }
     Some(b)
 }
 
 fn print_summary(s: &RunSummary, secs: f64, profile: bool) {
-    println!("{} frames in {:.2} s ({} threads)", s.frames, secs, s.threads);
+    println!(
+        "{} frames in {:.2} s ({} threads)",
+        s.frames, secs, s.threads
+    );
     for (node, m) in &s.metrics {
         println!("{node}: {}", serde_json::to_string(m).unwrap_or_default());
     }
     if profile {
-        println!("{:<24} {:>7} {:>10} {:>10} {:>10}", "node", "count", "mean ms", "p50 ms", "p95 ms");
+        println!(
+            "{:<24} {:>7} {:>10} {:>10} {:>10}",
+            "node", "count", "mean ms", "p50 ms", "p95 ms"
+        );
         for (node, t) in &s.timings {
             println!(
                 "{:<24} {:>7} {:>10.3} {:>10.3} {:>10.3}",
@@ -242,17 +281,31 @@ fn cmd_plugins(registry: &Registry, name: Option<&str>, json: bool) -> i32 {
         None => registry.plugins().collect(),
     };
     if json {
-        println!("{}", serde_json::to_string_pretty(&list).unwrap_or_default());
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&list).unwrap_or_default()
+        );
         return 0;
     }
     for p in list {
-        let state = if p.stateful { ", keeps state across frames" } else { "" };
+        let state = if p.stateful {
+            ", keeps state across frames"
+        } else {
+            ""
+        };
         println!("{} ({:?}{state}): {}", p.name, p.kind, p.doc);
         for (title, ports) in [("in", &p.inputs), ("out", &p.outputs)] {
             for port in ports.iter() {
                 let default = if port.default { " (default)" } else { "" };
-                let opt = if title == "in" && !port.required { " (optional)" } else { "" };
-                println!("  {title:<4}{}: {}{default}{opt} — {}", port.name, port.ty, port.doc);
+                let opt = if title == "in" && !port.required {
+                    " (optional)"
+                } else {
+                    ""
+                };
+                println!(
+                    "  {title:<4}{}: {}{default}{opt} — {}",
+                    port.name, port.ty, port.doc
+                );
             }
         }
         for f in &p.params {
@@ -271,7 +324,13 @@ fn cmd_plugins(registry: &Registry, name: Option<&str>, json: bool) -> i32 {
             if let Some(u) = &f.unit {
                 extra.push(format!("unit {u}"));
             }
-            println!("  param {}: {} [{}] — {}", f.name, f.ty, extra.join(", "), f.doc);
+            println!(
+                "  param {}: {} [{}] — {}",
+                f.name,
+                f.ty,
+                extra.join(", "),
+                f.doc
+            );
         }
     }
     0
@@ -299,8 +358,14 @@ fn edges(g: &CheckedGraph) -> Vec<(String, String, String)> {
 }
 
 fn to_dot(g: &CheckedGraph) -> String {
-    let mut s = format!("digraph \"{}\" {{\n  rankdir=TB;\n  node [shape=box];\n", g.spec.name);
-    s += &format!("  \"source\" [label=\"source\\n{}\", shape=ellipse];\n", g.source.plugin);
+    let mut s = format!(
+        "digraph \"{}\" {{\n  rankdir=TB;\n  node [shape=box];\n",
+        g.spec.name
+    );
+    s += &format!(
+        "  \"source\" [label=\"source\\n{}\", shape=ellipse];\n",
+        g.source.plugin
+    );
     for n in &g.nodes {
         s += &format!("  \"{}\" [label=\"{}\\n{}\"];\n", n.id, n.id, n.plugin);
     }

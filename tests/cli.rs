@@ -12,7 +12,10 @@ fn flow(args: &[&str]) -> Output {
 }
 
 fn text(o: &Output) -> (String, String) {
-    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
 }
 
 #[test]
@@ -29,15 +32,22 @@ fn check_reports_every_mistake_with_position_node_and_field() {
         format!("{f}:8:42: node `b` (test.jitter): field `amount_m`: missing parameter `amount_m`"),
         format!("{f}:9:53: node `c` (test.jitter): field `amount_m`: 5 is above the maximum 1 m"),
         "allowed: number in [0, 1] m".to_string(),
-        format!("{f}:10:37: node `d` (test.split): field `in`: input `cloud` names unknown node `nowhere`"),
-        format!("{f}:11:36: node `e` (test.pass): field `in`: type mismatch on edge `d.objects` → `e.cloud`: the output is Objects but the input takes Cloud"),
+        format!(
+            "{f}:10:37: node `d` (test.split): field `in`: input `cloud` names unknown node `nowhere`"
+        ),
+        format!(
+            "{f}:11:36: node `e` (test.pass): field `in`: type mismatch on edge `d.objects` → `e.cloud`: the output is Objects but the input takes Cloud"
+        ),
         format!("{f}:12:10: node `d` (test.count): field `id`: duplicate node id `d`"),
         "7 errors found".to_string(),
     ] {
         assert!(err.contains(&expected), "missing `{expected}` in:\n{err}");
     }
     // The offending line is shown with a caret under the column.
-    assert!(err.contains(" 9 |   - {id: c, plugin: test.jitter, params: {amount_m: 5}}"), "{err}");
+    assert!(
+        err.contains(" 9 |   - {id: c, plugin: test.jitter, params: {amount_m: 5}}"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -45,17 +55,32 @@ fn check_reports_wiring_mistakes() {
     let o = flow(&["check", "tests/graphs/wiring-mistakes.yaml"]);
     let (_, err) = text(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains(":7:36: node `a` (test.pass): field `in`: node `split` has no output `nothing`"), "{err}");
-    assert!(err.contains("its outputs are: `objects` (Objects), `rest` (Cloud)"), "{err}");
+    assert!(
+        err.contains(
+            ":7:36: node `a` (test.pass): field `in`: node `split` has no output `nothing`"
+        ),
+        "{err}"
+    );
+    assert!(
+        err.contains("its outputs are: `objects` (Objects), `rest` (Cloud)"),
+        "{err}"
+    );
     assert!(err.contains(":8:5: node `join` (test.join): field `in`: required input `objects` (Objects) is not connected"), "{err}");
-    assert!(err.contains("the graph has a cycle through node `"), "{err}");
+    assert!(
+        err.contains("the graph has a cycle through node `"),
+        "{err}"
+    );
 }
 
 #[test]
 fn syntax_errors_show_the_line_with_a_caret() {
     let dir = tempfile::tempdir().unwrap();
     let bad_yaml = dir.path().join("bad.yaml");
-    std::fs::write(&bad_yaml, "name: g\nsource: {plugin: test.frames\nnodes: []\n").unwrap();
+    std::fs::write(
+        &bad_yaml,
+        "name: g\nsource: {plugin: test.frames\nnodes: []\n",
+    )
+    .unwrap();
     let o = flow(&["check", bad_yaml.to_str().unwrap()]);
     let (_, err) = text(&o);
     assert_eq!(o.status.code(), Some(2));
@@ -82,11 +107,19 @@ fn ron_graphs_check_and_run() {
 fn run_summary(threads: &str, extra: &[&str]) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
-    let mut args = vec!["run", "tests/graphs/engine.yaml", "--threads", threads, "--out", out.to_str().unwrap()];
+    let mut args = vec![
+        "run",
+        "tests/graphs/engine.yaml",
+        "--threads",
+        threads,
+        "--out",
+        out.to_str().unwrap(),
+    ];
     args.extend_from_slice(extra);
     let o = flow(&args);
     assert!(o.status.success(), "{}", text(&o).1);
-    let s: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
     s
 }
 
@@ -95,7 +128,10 @@ fn one_and_two_threads_give_identical_results() {
     let one = run_summary("1", &[]);
     let two = run_summary("2", &[]);
     assert_eq!(one["metrics"], two["metrics"]);
-    assert_eq!((one["threads"].as_u64(), two["threads"].as_u64()), (Some(1), Some(2)));
+    assert_eq!(
+        (one["threads"].as_u64(), two["threads"].as_u64()),
+        (Some(1), Some(2))
+    );
     let count = &one["metrics"]["count"];
     assert_eq!(count["frames"], 10);
     // Frames reach the stateful counter in order, and it is reset at each new sequence.
@@ -115,19 +151,39 @@ fn one_and_two_threads_give_identical_results() {
 fn set_overrides_parameters_and_changes_results() {
     let base = run_summary("2", &[]);
     let moved = run_summary("2", &["--set", "jitter.amount_m=0.02"]);
-    assert_ne!(base["metrics"]["count"]["checksum"], moved["metrics"]["count"]["checksum"]);
+    assert_ne!(
+        base["metrics"]["count"]["checksum"],
+        moved["metrics"]["count"]["checksum"]
+    );
     let more = run_summary("2", &["--set", "source.frames=3"]);
     assert_eq!(more["frames"], 3);
 }
 
 #[test]
 fn bad_overrides_are_reported_like_file_mistakes() {
-    let o = flow(&["check", "tests/graphs/engine.yaml", "--set", "jitter.amount_m=2", "--set", "jiter.amount_m=0.1"]);
+    let o = flow(&[
+        "check",
+        "tests/graphs/engine.yaml",
+        "--set",
+        "jitter.amount_m=2",
+        "--set",
+        "jiter.amount_m=0.1",
+    ]);
     let (_, err) = text(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("<command line>:1:7: field `amount_m`: `--set jiter.amount_m=0.1`: no node `jiter`"), "{err}");
+    assert!(
+        err.contains(
+            "<command line>:1:7: field `amount_m`: `--set jiter.amount_m=0.1`: no node `jiter`"
+        ),
+        "{err}"
+    );
     assert!(err.contains("did you mean `jitter`?"), "{err}");
-    let o = flow(&["check", "tests/graphs/engine.yaml", "--set", "jitter.amount_m=2"]);
+    let o = flow(&[
+        "check",
+        "tests/graphs/engine.yaml",
+        "--set",
+        "jitter.amount_m=2",
+    ]);
     let (_, err) = text(&o);
     assert!(err.contains("<command line>:1:7: node `jitter` (test.jitter): field `amount_m`: 2 is above the maximum 1 m"), "{err}");
 }
@@ -137,7 +193,12 @@ fn a_failing_node_names_itself_and_the_frame_and_exits_1() {
     let o = flow(&["run", "tests/graphs/fails.yaml", "--threads", "2"]);
     let (_, err) = text(&o);
     assert_eq!(o.status.code(), Some(1), "{err}");
-    assert!(err.contains("node `boom` (test.fail) failed on frame `frame_000003`: asked to fail on frame 3"), "{err}");
+    assert!(
+        err.contains(
+            "node `boom` (test.fail) failed on frame `frame_000003`: asked to fail on frame 3"
+        ),
+        "{err}"
+    );
 }
 
 #[test]
@@ -152,8 +213,18 @@ fn plugins_json_lists_ports_and_full_parameter_schemas() {
     assert_eq!(jitter["inputs"][0]["type"], "Cloud");
     assert_eq!(jitter["inputs"][0]["default"], true);
     let p = &jitter["params"][0];
-    assert_eq!((p["name"].as_str(), p["type"].as_str(), p["unit"].as_str()), (Some("amount_m"), Some("number"), Some("m")));
-    assert_eq!((p["min"].as_f64(), p["max"].as_f64(), p["required"].as_bool()), (Some(0.0), Some(1.0), Some(true)));
+    assert_eq!(
+        (p["name"].as_str(), p["type"].as_str(), p["unit"].as_str()),
+        (Some("amount_m"), Some("number"), Some("m"))
+    );
+    assert_eq!(
+        (
+            p["min"].as_f64(),
+            p["max"].as_f64(),
+            p["required"].as_bool()
+        ),
+        (Some(0.0), Some(1.0), Some(true))
+    );
     assert_eq!(p["doc"], "Largest shift per coordinate.");
     assert_eq!(jitter["schema"]["additionalProperties"], false);
     let frames = list.iter().find(|p| p["name"] == "test.frames").unwrap();
@@ -170,7 +241,10 @@ fn plugins_json_lists_ports_and_full_parameter_schemas() {
 fn plugins_text_and_unknown_name() {
     let o = flow(&["plugins", "test.split"]);
     let (out, _) = text(&o);
-    assert!(out.contains("param chunk: integer [default 10, ≥ 1]"), "{out}");
+    assert!(
+        out.contains("param chunk: integer [default 10, ≥ 1]"),
+        "{out}"
+    );
     let o = flow(&["plugins", "test.splt"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o).1.contains("did you mean `test.split`?"));
@@ -181,7 +255,10 @@ fn graph_prints_dot_and_mermaid() {
     let o = flow(&["graph", "tests/graphs/engine.yaml", "--dot"]);
     let (out, _) = text(&o);
     assert!(out.starts_with("digraph \"engine\""), "{out}");
-    assert!(out.contains("\"split\" -> \"join\" [label=\"objects→objects\"]"), "{out}");
+    assert!(
+        out.contains("\"split\" -> \"join\" [label=\"objects→objects\"]"),
+        "{out}"
+    );
     let o = flow(&["graph", "tests/graphs/engine.yaml", "--mermaid"]);
     let (out, _) = text(&o);
     assert!(out.starts_with("flowchart TD"), "{out}");
@@ -192,5 +269,9 @@ fn graph_prints_dot_and_mermaid() {
 fn check_accepts_a_good_graph() {
     let o = flow(&["check", "tests/graphs/engine.yaml"]);
     assert!(o.status.success(), "{}", text(&o).1);
-    assert!(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/graphs/engine.yaml").exists());
+    assert!(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/graphs/engine.yaml")
+            .exists()
+    );
 }

@@ -88,7 +88,9 @@ impl Ctx<'_> {
         for p in problems {
             let (text, cli) = self.text_for(node, &p.field);
             let loc = if cli { Loc::new(1, 7) } else { p.loc };
-            let mut d = Diagnostic::new(text, loc, p.message).node(node, Some(plugin)).field(&p.field);
+            let mut d = Diagnostic::new(text, loc, p.message)
+                .node(node, Some(plugin))
+                .field(&p.field);
             if let Some(h) = p.help {
                 d = d.help(h);
             }
@@ -98,7 +100,11 @@ impl Ctx<'_> {
             return None;
         }
         let json = params.to_json();
-        let json = if json.is_null() { Json::Object(Default::default()) } else { json };
+        let json = if json.is_null() {
+            Json::Object(Default::default())
+        } else {
+            json
+        };
         let entry = self.registry.get(plugin)?;
         match entry.validate(json.clone()) {
             Ok(()) => Some(json),
@@ -108,7 +114,8 @@ impl Ctx<'_> {
                         .as_deref()
                         .and_then(|f| params.get(f))
                         .map_or(params.loc, |e| e.loc);
-                    let mut d = Diagnostic::new(&self.spec.file, loc, message).node(node, Some(plugin));
+                    let mut d =
+                        Diagnostic::new(&self.spec.file, loc, message).node(node, Some(plugin));
                     if let Some(f) = field {
                         d = d.field(f);
                     }
@@ -124,9 +131,19 @@ impl Ctx<'_> {
         match self.registry.info(plugin) {
             Some(i) if i.kind == kind => true,
             Some(i) => {
-                let what = |k| if k == PluginKind::Source { "a source" } else { "a node plugin" };
+                let what = |k| {
+                    if k == PluginKind::Source {
+                        "a source"
+                    } else {
+                        "a node plugin"
+                    }
+                };
                 let msg = format!("`{plugin}` is {}, not {}", what(i.kind), what(kind));
-                self.report.push(Diagnostic::new(&self.spec.file, loc, msg).node(node, None).field("plugin"));
+                self.report.push(
+                    Diagnostic::new(&self.spec.file, loc, msg)
+                        .node(node, None)
+                        .field("plugin"),
+                );
                 false
             }
             None => {
@@ -141,7 +158,12 @@ impl Ctx<'_> {
                     None => "`flow plugins` lists them all".to_string(),
                 };
                 let msg = format!("unknown plugin `{plugin}`");
-                self.report.push(Diagnostic::new(&self.spec.file, loc, msg).node(node, None).field("plugin").help(help));
+                self.report.push(
+                    Diagnostic::new(&self.spec.file, loc, msg)
+                        .node(node, None)
+                        .field("plugin")
+                        .help(help),
+                );
                 false
             }
         }
@@ -177,9 +199,13 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
         Mode::Train => match &spec.train {
             Some(t) => cx.source(TRAIN_ID, t),
             None => {
-                let d = Diagnostic::new(&spec.file, Loc::new(1, 1), "the graph has no `train` source to train from")
-                    .field(TRAIN_ID)
-                    .help("add `train: {plugin: ..., params: {...}}` next to `source`");
+                let d = Diagnostic::new(
+                    &spec.file,
+                    Loc::new(1, 1),
+                    "the graph has no `train` source to train from",
+                )
+                .field(TRAIN_ID)
+                .help("add `train: {plugin: ..., params: {...}}` next to `source`");
                 cx.report.push(d);
                 None
             }
@@ -192,92 +218,149 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
         .info(&spec.source.plugin)
         .map(|_| vec![crate::plugin::SOURCE_PORT])
         .unwrap_or_default();
-    producers.insert(SOURCE_ID, Producer { first_slot: 0, outputs: source_outputs });
+    producers.insert(
+        SOURCE_ID,
+        Producer {
+            first_slot: 0,
+            outputs: source_outputs,
+        },
+    );
     let mut slots = 1;
     let mut params: Vec<Option<Json>> = Vec::new();
     for n in &spec.nodes {
         if n.id == SOURCE_ID || n.id == TRAIN_ID {
-            let d = Diagnostic::new(&spec.file, n.id_loc, format!("`{}` is reserved for the graph's source", n.id))
-                .node(&n.id, None)
-                .field("id");
+            let d = Diagnostic::new(
+                &spec.file,
+                n.id_loc,
+                format!("`{}` is reserved for the graph's source", n.id),
+            )
+            .node(&n.id, None)
+            .field("id");
             cx.report.push(d);
         } else if producers.contains_key(n.id.as_str()) {
-            let d = Diagnostic::new(&spec.file, n.id_loc, format!("duplicate node id `{}`", n.id))
-                .node(&n.id, Some(&n.plugin))
-                .field("id")
-                .help("every node needs its own id");
+            let d = Diagnostic::new(
+                &spec.file,
+                n.id_loc,
+                format!("duplicate node id `{}`", n.id),
+            )
+            .node(&n.id, Some(&n.plugin))
+            .field("id")
+            .help("every node needs its own id");
             cx.report.push(d);
         }
         let known = cx.plugin(&n.id, &n.plugin, n.plugin_loc, PluginKind::Node);
-        params.push(if known { cx.params(&n.id, &n.plugin, &n.params) } else { None });
+        params.push(if known {
+            cx.params(&n.id, &n.plugin, &n.params)
+        } else {
+            None
+        });
         if known && let Some(entry) = registry.get(&n.plugin) {
             let outputs = entry.port_specs().1.to_vec();
             let first_slot = slots;
             slots += outputs.len();
-            producers.entry(n.id.as_str()).or_insert(Producer { first_slot, outputs });
+            producers.entry(n.id.as_str()).or_insert(Producer {
+                first_slot,
+                outputs,
+            });
         }
     }
 
     // Wiring: resolve every input, check types, build the dependency graph.
     let mut dag: DiGraph<usize, ()> = DiGraph::new();
     let idx: Vec<_> = (0..spec.nodes.len()).map(|i| dag.add_node(i)).collect();
-    let by_id: HashMap<&str, usize> = spec.nodes.iter().enumerate().map(|(i, n)| (n.id.as_str(), i)).collect();
+    let by_id: HashMap<&str, usize> = spec
+        .nodes
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.id.as_str(), i))
+        .collect();
     let mut wiring: Vec<Vec<(&'static str, Option<usize>)>> = Vec::new();
     for (i, n) in spec.nodes.iter().enumerate() {
-        let Some(entry) = registry.get(&n.plugin).filter(|e| e.info().kind == PluginKind::Node) else {
+        let Some(entry) = registry
+            .get(&n.plugin)
+            .filter(|e| e.info().kind == PluginKind::Node)
+        else {
             wiring.push(Vec::new());
             continue;
         };
         let inputs = entry.port_specs().0;
-        let mut wired: Vec<(&'static str, Option<usize>)> = inputs.iter().map(|p| (p.name, None)).collect();
+        let mut wired: Vec<(&'static str, Option<usize>)> =
+            inputs.iter().map(|p| (p.name, None)).collect();
         let mut unresolved = false;
-        let mut connect = |port: &PortSpec, r: &PortRef, cx: &mut Ctx, wired: &mut Vec<(&'static str, Option<usize>)>| {
-            let Some(prod) = producers.get(r.node.as_str()) else {
-                let ids = std::iter::once(SOURCE_ID).chain(spec.nodes.iter().map(|n| n.id.as_str()));
-                let help = did_you_mean(&r.node, ids).map_or_else(
-                    || "inputs name a node id, or `source`".to_string(),
-                    |s| format!("did you mean `{s}`?"),
-                );
-                let msg = format!("input `{}` names unknown node `{}`", port.name, r.node);
-                cx.report.push(Diagnostic::new(&spec.file, r.loc, msg).node(&n.id, Some(&n.plugin)).field("in").help(help));
-                return;
+        let mut connect =
+            |port: &PortSpec,
+             r: &PortRef,
+             cx: &mut Ctx,
+             wired: &mut Vec<(&'static str, Option<usize>)>| {
+                let Some(prod) = producers.get(r.node.as_str()) else {
+                    let ids =
+                        std::iter::once(SOURCE_ID).chain(spec.nodes.iter().map(|n| n.id.as_str()));
+                    let help = did_you_mean(&r.node, ids).map_or_else(
+                        || "inputs name a node id, or `source`".to_string(),
+                        |s| format!("did you mean `{s}`?"),
+                    );
+                    let msg = format!("input `{}` names unknown node `{}`", port.name, r.node);
+                    cx.report.push(
+                        Diagnostic::new(&spec.file, r.loc, msg)
+                            .node(&n.id, Some(&n.plugin))
+                            .field("in")
+                            .help(help),
+                    );
+                    return;
+                };
+                let out = match &r.port {
+                    None => prod.outputs.first().map(|o| (0, o)),
+                    Some(p) => prod.outputs.iter().enumerate().find(|(_, o)| o.name == p),
+                };
+                let Some((k, out)) = out else {
+                    let have: Vec<String> = prod
+                        .outputs
+                        .iter()
+                        .map(|o| format!("`{}` ({})", o.name, o.ty))
+                        .collect();
+                    let msg = format!(
+                        "node `{}` has no output `{}`",
+                        r.node,
+                        r.port.as_deref().unwrap_or("")
+                    );
+                    let help = format!("its outputs are: {}", have.join(", "));
+                    cx.report.push(
+                        Diagnostic::new(&spec.file, r.loc, msg)
+                            .node(&n.id, Some(&n.plugin))
+                            .field("in")
+                            .help(help),
+                    );
+                    return;
+                };
+                if out.ty != port.ty {
+                    let msg = format!(
+                        "type mismatch on edge `{}.{}` → `{}.{}`: the output is {} but the input takes {}",
+                        r.node, out.name, n.id, port.name, out.ty, port.ty
+                    );
+                    cx.report.push(
+                        Diagnostic::new(&spec.file, r.loc, msg)
+                            .node(&n.id, Some(&n.plugin))
+                            .field("in"),
+                    );
+                    return;
+                }
+                if let Some(&j) = by_id.get(r.node.as_str()) {
+                    dag.add_edge(idx[j], idx[i], ());
+                }
+                if let Some(w) = wired.iter_mut().find(|(name, _)| *name == port.name) {
+                    w.1 = Some(prod.first_slot + k);
+                }
             };
-            let out = match &r.port {
-                None => prod.outputs.first().map(|o| (0, o)),
-                Some(p) => prod.outputs.iter().enumerate().find(|(_, o)| o.name == p),
-            };
-            let Some((k, out)) = out else {
-                let have: Vec<String> = prod.outputs.iter().map(|o| format!("`{}` ({})", o.name, o.ty)).collect();
-                let msg = format!(
-                    "node `{}` has no output `{}`",
-                    r.node,
-                    r.port.as_deref().unwrap_or("")
-                );
-                let help = format!("its outputs are: {}", have.join(", "));
-                cx.report.push(Diagnostic::new(&spec.file, r.loc, msg).node(&n.id, Some(&n.plugin)).field("in").help(help));
-                return;
-            };
-            if out.ty != port.ty {
-                let msg = format!(
-                    "type mismatch on edge `{}.{}` → `{}.{}`: the output is {} but the input takes {}",
-                    r.node, out.name, n.id, port.name, out.ty, port.ty
-                );
-                cx.report.push(Diagnostic::new(&spec.file, r.loc, msg).node(&n.id, Some(&n.plugin)).field("in"));
-                return;
-            }
-            if let Some(&j) = by_id.get(r.node.as_str()) {
-                dag.add_edge(idx[j], idx[i], ());
-            }
-            if let Some(w) = wired.iter_mut().find(|(name, _)| *name == port.name) {
-                w.1 = Some(prod.first_slot + k);
-            }
-        };
         match &n.inputs {
             Some(InputSpec::Default(r)) => match inputs.first() {
                 Some(port) => connect(port, r, &mut cx, &mut wired),
                 None => {
                     let msg = format!("`{}` takes no input", n.plugin);
-                    cx.report.push(Diagnostic::new(&spec.file, r.loc, msg).node(&n.id, Some(&n.plugin)).field("in"));
+                    cx.report.push(
+                        Diagnostic::new(&spec.file, r.loc, msg)
+                            .node(&n.id, Some(&n.plugin))
+                            .field("in"),
+                    );
                 }
             },
             Some(InputSpec::Named(list)) => {
@@ -285,10 +368,22 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
                     match inputs.iter().find(|p| p.name == name) {
                         Some(port) => connect(port, r, &mut cx, &mut wired),
                         None => {
-                            let have: Vec<String> = inputs.iter().map(|p| format!("`{}` ({})", p.name, p.ty)).collect();
+                            let have: Vec<String> = inputs
+                                .iter()
+                                .map(|p| format!("`{}` ({})", p.name, p.ty))
+                                .collect();
                             let msg = format!("`{}` has no input `{name}`", n.plugin);
-                            let help = if have.is_empty() { "it takes no input".to_string() } else { format!("its inputs are: {}", have.join(", ")) };
-                            cx.report.push(Diagnostic::new(&spec.file, *loc, msg).node(&n.id, Some(&n.plugin)).field("in").help(help));
+                            let help = if have.is_empty() {
+                                "it takes no input".to_string()
+                            } else {
+                                format!("its inputs are: {}", have.join(", "))
+                            };
+                            cx.report.push(
+                                Diagnostic::new(&spec.file, *loc, msg)
+                                    .node(&n.id, Some(&n.plugin))
+                                    .field("in")
+                                    .help(help),
+                            );
                         }
                     }
                 }
@@ -296,8 +391,16 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
             None => {
                 // The previous node's default output (the source's for the first node).
                 if let Some(port) = inputs.first() {
-                    let prev = if i == 0 { SOURCE_ID } else { spec.nodes[i - 1].id.as_str() };
-                    let r = PortRef { node: prev.to_string(), port: None, loc: n.loc };
+                    let prev = if i == 0 {
+                        SOURCE_ID
+                    } else {
+                        spec.nodes[i - 1].id.as_str()
+                    };
+                    let r = PortRef {
+                        node: prev.to_string(),
+                        port: None,
+                        loc: n.loc,
+                    };
                     if producers.contains_key(prev) {
                         connect(port, &r, &mut cx, &mut wired);
                     } else {
@@ -308,11 +411,20 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
             }
         }
         for (p, (name, slot)) in inputs.iter().zip(&wired) {
-            let reported = cx.report.diagnostics.iter().any(|d| d.node.as_deref() == Some(&n.id) && d.field.as_deref() == Some("in"));
+            let reported = cx
+                .report
+                .diagnostics
+                .iter()
+                .any(|d| d.node.as_deref() == Some(&n.id) && d.field.as_deref() == Some("in"));
             if p.required && slot.is_none() && !reported && !unresolved {
                 let msg = format!("required input `{name}` ({}) is not connected", p.ty);
                 let help = format!("add `in: {{{name}: NODE.PORT}}`");
-                cx.report.push(Diagnostic::new(&spec.file, n.loc, msg).node(&n.id, Some(&n.plugin)).field("in").help(help));
+                cx.report.push(
+                    Diagnostic::new(&spec.file, n.loc, msg)
+                        .node(&n.id, Some(&n.plugin))
+                        .field("in")
+                        .help(help),
+                );
             }
         }
         wiring.push(wired);
@@ -323,7 +435,11 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
         Err(cycle) => {
             let n = &spec.nodes[dag[cycle.node_id()]];
             let msg = format!("the graph has a cycle through node `{}`", n.id);
-            cx.report.push(Diagnostic::new(&spec.file, n.id_loc, msg).node(&n.id, Some(&n.plugin)).field("in"));
+            cx.report.push(
+                Diagnostic::new(&spec.file, n.id_loc, msg)
+                    .node(&n.id, Some(&n.plugin))
+                    .field("in"),
+            );
             Vec::new()
         }
     };

@@ -278,7 +278,8 @@ mod tests {
 
     #[test]
     fn select_keeps_attributes_and_extra_columns() {
-        let mut c = PointCloud::from_points(vec![[0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+        let mut c =
+            PointCloud::from_points(vec![[0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
         c.labels = Some(vec![7, 8, 9]);
         c.extra.push(Column {
             name: "ring".into(),
@@ -294,7 +295,11 @@ mod tests {
 
     #[test]
     fn bounds_and_valid_count_skip_nan() {
-        let c = PointCloud::from_points(vec![[f32::NAN, 0.0, 0.0], [1.0, -2.0, 3.0], [0.0, 5.0, -6.0]]);
+        let c = PointCloud::from_points(vec![
+            [f32::NAN, 0.0, 0.0],
+            [1.0, -2.0, 3.0],
+            [0.0, 5.0, -6.0],
+        ]);
         assert_eq!(c.valid_count(), 2);
         assert_eq!(c.bounds(), Some(([0.0, -2.0, -6.0], [1.0, 5.0, 3.0])));
         assert_eq!(PointCloud::from_points(vec![[f32::NAN; 3]]).bounds(), None);

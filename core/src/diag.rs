@@ -172,12 +172,20 @@ impl fmt::Display for Report {
 impl std::error::Error for Report {}
 
 /// The closest candidate to `word` by edit distance, if it is close enough to be a typo.
-pub fn did_you_mean<'a>(word: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
+pub fn did_you_mean<'a>(
+    word: &str,
+    candidates: impl IntoIterator<Item = &'a str>,
+) -> Option<&'a str> {
     let mut best: Option<(usize, &str)> = None;
     for c in candidates {
         let d = edit_distance(&word.to_lowercase(), &c.to_lowercase());
         let limit = (c.chars().count().max(word.chars().count()) / 2).max(2);
-        let prefix = word.chars().zip(c.chars()).take_while(|(x, y)| x == y).count() >= 3;
+        let prefix = word
+            .chars()
+            .zip(c.chars())
+            .take_while(|(x, y)| x == y)
+            .count()
+            >= 3;
         if (d <= limit || prefix) && best.is_none_or(|(bd, _)| d < bd) {
             best = Some((d, c));
         }
@@ -221,7 +229,10 @@ mod tests {
             .field("plugin")
             .help("did you mean `z`?");
         let s = d.to_string();
-        assert!(s.starts_with("error: g.yaml:3:17: node `x`: field `plugin`: unknown plugin `y`"), "{s}");
+        assert!(
+            s.starts_with("error: g.yaml:3:17: node `x`: field `plugin`: unknown plugin `y`"),
+            "{s}"
+        );
         assert!(s.contains("3 |   - {id: x, plugin: y}"), "{s}");
         assert!(s.contains(&format!("| {}^", " ".repeat(16))), "{s}");
     }

@@ -25,8 +25,9 @@ pub mod prelude {
     pub use crate::cloud::{Column, ColumnData, PointCloud, Viewpoint};
     pub use crate::objects::{Label, Object, Objects};
     pub use crate::plugin::{
-        BuildContext, BuiltNode, FinishContext, FrameContext, FrameInfo, FrameSource, Inputs, Mode, Node,
-        NodeError, NodeResult, Outputs, ParamIssue, Params, Plugin, PortSpec, Source, SourceFrame, StatefulNode,
+        BuildContext, BuiltNode, FinishContext, FrameContext, FrameInfo, FrameSource, Inputs, Mode,
+        Node, NodeError, NodeResult, Outputs, ParamIssue, Params, Plugin, PortSpec, Source,
+        SourceFrame, StatefulNode,
     };
     pub use crate::registry::Registry;
     pub use crate::truth::{Obb, Truth, TruthObject};

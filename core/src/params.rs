@@ -63,7 +63,11 @@ pub fn fields(schema: &Json) -> Vec<ParamField> {
                 default: p.get("default").or_else(|| r.get("default")).cloned(),
                 min: num(p, r, "minimum").or_else(|| num(p, r, "exclusiveMinimum")),
                 max: num(p, r, "maximum").or_else(|| num(p, r, "exclusiveMaximum")),
-                unit: p.get("unit").or_else(|| r.get("unit")).and_then(Json::as_str).map(str::to_string),
+                unit: p
+                    .get("unit")
+                    .or_else(|| r.get("unit"))
+                    .and_then(Json::as_str)
+                    .map(str::to_string),
                 doc: p
                     .get("description")
                     .or_else(|| r.get("description"))
@@ -106,7 +110,9 @@ fn types_of(s: &Json) -> Vec<&str> {
 }
 
 fn branches(s: &Json) -> Option<&Vec<Json>> {
-    s.get("oneOf").or_else(|| s.get("anyOf")).and_then(Json::as_array)
+    s.get("oneOf")
+        .or_else(|| s.get("anyOf"))
+        .and_then(Json::as_array)
 }
 
 /// The allowed constants of an enumeration schema, if it is one.
@@ -129,7 +135,10 @@ fn choices(root: &Json, s: &Json) -> Option<Vec<Json>> {
 pub fn describe(root: &Json, s: &Json) -> String {
     let s = resolve(root, s);
     if let Some(c) = choices(root, s) {
-        let names: Vec<String> = c.iter().map(|v| v.as_str().map_or(v.to_string(), str::to_string)).collect();
+        let names: Vec<String> = c
+            .iter()
+            .map(|v| v.as_str().map_or(v.to_string(), str::to_string))
+            .collect();
         return format!("one of {}", names.join("|"));
     }
     if let Some(b) = branches(s) {
@@ -140,7 +149,9 @@ pub fn describe(root: &Json, s: &Json) -> String {
         .into_iter()
         .map(|t| match t {
             "array" => {
-                let item = s.get("items").map_or("value".to_string(), |i| describe(root, i));
+                let item = s
+                    .get("items")
+                    .map_or("value".to_string(), |i| describe(root, i));
                 match (s.get("minItems"), s.get("maxItems")) {
                     (Some(a), Some(b)) if a == b => format!("list of {a} {item}"),
                     _ => format!("list of {item}"),
@@ -150,7 +161,11 @@ pub fn describe(root: &Json, s: &Json) -> String {
             other => other.to_string(),
         })
         .collect();
-    if words.is_empty() { "value".to_string() } else { words.join(" or ") }
+    if words.is_empty() {
+        "value".to_string()
+    } else {
+        words.join(" or ")
+    }
 }
 
 /// A problem with one parameter: where, which field, what, and a hint.
@@ -176,14 +191,20 @@ pub fn check_params(schema: &Json, params: &SValue) -> Vec<ParamProblem> {
             out.push(ParamProblem {
                 loc: params.loc,
                 field: "params".into(),
-                message: format!("`params` must be a map of parameter names to values, not {}", params.kind_name()),
+                message: format!(
+                    "`params` must be a map of parameter names to values, not {}",
+                    params.kind_name()
+                ),
                 help: None,
             });
             return out;
         }
     };
     let empty = Map::new();
-    let props = schema.get("properties").and_then(Json::as_object).unwrap_or(&empty);
+    let props = schema
+        .get("properties")
+        .and_then(Json::as_object)
+        .unwrap_or(&empty);
     for e in entries {
         match props.get(&e.key) {
             None => {
@@ -193,7 +214,11 @@ pub fn check_params(schema: &Json, params: &SValue) -> Vec<ParamProblem> {
                     None if props.is_empty() => Some("this plugin takes no parameters".to_string()),
                     None => Some(format!(
                         "the parameters are: {}",
-                        props.keys().map(|k| format!("`{k}`")).collect::<Vec<_>>().join(", ")
+                        props
+                            .keys()
+                            .map(|k| format!("`{k}`"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
                     )),
                 };
                 out.push(ParamProblem {
@@ -208,7 +233,11 @@ pub fn check_params(schema: &Json, params: &SValue) -> Vec<ParamProblem> {
                     let f = fields_one(schema, &e.key, p);
                     let help = range_help(&f);
                     out.push(ParamProblem {
-                        loc: if e.value.loc.is_known() { e.value.loc } else { e.loc },
+                        loc: if e.value.loc.is_known() {
+                            e.value.loc
+                        } else {
+                            e.loc
+                        },
                         field: e.key.clone(),
                         message,
                         help,
@@ -276,31 +305,49 @@ pub fn check_value(root: &Json, s: &Json, v: &SValue) -> Result<(), String> {
         if c.contains(&j) {
             return Ok(());
         }
-        let names: Vec<String> = c.iter().map(|v| format!("`{}`", v.as_str().map_or(v.to_string(), str::to_string))).collect();
-        return Err(format!("expected one of {}, got {}", names.join(", "), v.render()));
+        let names: Vec<String> = c
+            .iter()
+            .map(|v| format!("`{}`", v.as_str().map_or(v.to_string(), str::to_string)))
+            .collect();
+        return Err(format!(
+            "expected one of {}, got {}",
+            names.join(", "),
+            v.render()
+        ));
     }
     if let Some(b) = branches(s) {
         if b.iter().any(|b| check_value(root, b, v).is_ok()) {
             return Ok(());
         }
-        return Err(format!("expected {}, got {}", describe(root, s), v.render()));
+        return Err(format!(
+            "expected {}, got {}",
+            describe(root, s),
+            v.render()
+        ));
     }
     let types = types_of(s);
     if types.is_empty() {
         return Ok(());
     }
-    let fits = |t: &str| match (t, &v.kind) {
-        ("null", SKind::Null) => true,
-        ("boolean", SKind::Bool(_)) => true,
-        ("integer", SKind::Int(_)) => true,
-        ("number", SKind::Int(_) | SKind::Float(_)) => true,
-        ("string", SKind::Str(_)) => true,
-        ("array", SKind::Seq(_)) => true,
-        ("object", SKind::Map(_)) => true,
-        _ => false,
+    let fits = |t: &str| {
+        matches!(
+            (t, &v.kind),
+            ("null", SKind::Null)
+                | ("boolean", SKind::Bool(_))
+                | ("integer", SKind::Int(_))
+                | ("number", SKind::Int(_) | SKind::Float(_))
+                | ("string", SKind::Str(_))
+                | ("array", SKind::Seq(_))
+                | ("object", SKind::Map(_))
+        )
     };
     if !types.iter().any(|t| fits(t)) {
-        return Err(format!("expected {}, got {} {}", describe(root, s), v.kind_name(), v.render()));
+        return Err(format!(
+            "expected {}, got {} {}",
+            describe(root, s),
+            v.kind_name(),
+            v.render()
+        ));
     }
     let x = match v.kind {
         SKind::Int(i) => Some(i as f64),
@@ -308,7 +355,10 @@ pub fn check_value(root: &Json, s: &Json, v: &SValue) -> Result<(), String> {
         _ => None,
     };
     if let Some(x) = x {
-        let unit = s.get("unit").and_then(Json::as_str).map_or(String::new(), |u| format!(" {u}"));
+        let unit = s
+            .get("unit")
+            .and_then(Json::as_str)
+            .map_or(String::new(), |u| format!(" {u}"));
         let bound = |k: &str| s.get(k).and_then(Json::as_f64);
         if let Some(m) = bound("minimum").filter(|m| x < *m) {
             return Err(format!("{} is below the minimum {m}{unit}", v.render()));
@@ -328,7 +378,11 @@ pub fn check_value(root: &Json, s: &Json, v: &SValue) -> Result<(), String> {
         let lo = s.get("minItems").and_then(Json::as_u64);
         let hi = s.get("maxItems").and_then(Json::as_u64);
         if lo.is_some_and(|lo| n < lo) || hi.is_some_and(|hi| n > hi) {
-            return Err(format!("expected {}, got {n} items {}", describe(root, s), v.render()));
+            return Err(format!(
+                "expected {}, got {n} items {}",
+                describe(root, s),
+                v.render()
+            ));
         }
         if let Some(item) = s.get("items") {
             for (i, it) in items.iter().enumerate() {
@@ -398,7 +452,10 @@ mod tests {
         let s = schema_of::<P>();
         let v = parse_yaml("{epsilon: 1, eps_m: 2.0, orient: sideways, x: [1, two]}").unwrap();
         let probs = check_params(&s, &v);
-        let msgs: Vec<String> = probs.iter().map(|p| format!("{}: {}", p.field, p.message)).collect();
+        let msgs: Vec<String> = probs
+            .iter()
+            .map(|p| format!("{}: {}", p.field, p.message))
+            .collect();
         assert_eq!(probs.len(), 5, "{msgs:?}");
         assert!(msgs[0].contains("unknown parameter `epsilon`"));
         assert_eq!(probs[0].help.as_deref(), Some("did you mean `eps_m`?"));
@@ -406,7 +463,10 @@ mod tests {
         assert!(probs[1].help.as_deref().unwrap().contains("[0, 1] m"));
         assert!(msgs[2].contains("sideways"), "{msgs:?}");
         assert!(msgs[3].contains("item 1"), "{msgs:?}");
-        assert!(msgs[4].contains("missing parameter `min_points`"), "{msgs:?}");
+        assert!(
+            msgs[4].contains("missing parameter `min_points`"),
+            "{msgs:?}"
+        );
         assert_eq!(probs[1].loc, Loc::new(1, 21));
     }
 

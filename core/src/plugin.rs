@@ -154,14 +154,19 @@ impl<'a> Inputs<'a> {
 
     /// The value on port `name`, if connected.
     pub fn get(&self, name: &str) -> Option<&'a Value> {
-        self.slots.iter().find(|(n, _)| *n == name).and_then(|(_, v)| *v)
+        self.slots
+            .iter()
+            .find(|(n, _)| *n == name)
+            .and_then(|(_, v)| *v)
     }
 
     /// The cloud on port `name`.
     pub fn cloud(&self, name: &str) -> NodeResult<&'a Arc<PointCloud>> {
         match self.get(name) {
             Some(Value::Cloud(c)) => Ok(c),
-            other => Err(NodeError::new(format!("input `{name}` is not a cloud: {other:?}"))),
+            other => Err(NodeError::new(format!(
+                "input `{name}` is not a cloud: {other:?}"
+            ))),
         }
     }
 
@@ -169,7 +174,9 @@ impl<'a> Inputs<'a> {
     pub fn objects(&self, name: &str) -> NodeResult<&'a Arc<Objects>> {
         match self.get(name) {
             Some(Value::Objects(o)) => Ok(o),
-            other => Err(NodeError::new(format!("input `{name}` is not objects: {other:?}"))),
+            other => Err(NodeError::new(format!(
+                "input `{name}` is not objects: {other:?}"
+            ))),
         }
     }
 }
@@ -331,8 +338,13 @@ pub trait Source: Send + Sync + 'static {
     /// One line saying what the source produces.
     fn doc(&self) -> &'static str;
     /// Opens the source; an error here is a configuration error (missing folder, ...).
-    fn open(&self, params: Self::Params, ctx: &BuildContext) -> Result<Box<dyn FrameSource>, String>;
+    fn open(
+        &self,
+        params: Self::Params,
+        ctx: &BuildContext,
+    ) -> Result<Box<dyn FrameSource>, String>;
 }
 
 /// The one output port every source has.
-pub const SOURCE_PORT: PortSpec = PortSpec::new("cloud", PortType::Cloud, "the frame's point cloud");
+pub const SOURCE_PORT: PortSpec =
+    PortSpec::new("cloud", PortType::Cloud, "the frame's point cloud");

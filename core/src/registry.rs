@@ -87,7 +87,10 @@ fn parse<P: Params>(params: Json) -> Result<P, Vec<(Option<String>, String)>> {
     if issues.is_empty() {
         Ok(p)
     } else {
-        Err(issues.into_iter().map(|i| (Some(i.field), i.message)).collect())
+        Err(issues
+            .into_iter()
+            .map(|i| (Some(i.field), i.message))
+            .collect())
     }
 }
 
@@ -123,7 +126,10 @@ impl<T: Plugin> Erased for NodeEntry<T> {
         self.plugin.build(p, ctx)
     }
     fn open(&self, _: Json, _: &BuildContext) -> Result<Box<dyn FrameSource>, String> {
-        Err(format!("`{}` is a node plugin, not a source", self.info.name))
+        Err(format!(
+            "`{}` is a node plugin, not a source",
+            self.info.name
+        ))
     }
 }
 
@@ -144,7 +150,10 @@ impl<T: Source> Erased for SourceEntry<T> {
         parse::<T::Params>(params).map(|_| ())
     }
     fn build(&self, _: Json, _: &BuildContext) -> Result<BuiltNode, String> {
-        Err(format!("`{}` is a source, not a node plugin", self.info.name))
+        Err(format!(
+            "`{}` is a source, not a node plugin",
+            self.info.name
+        ))
     }
     fn open(&self, params: Json, ctx: &BuildContext) -> Result<Box<dyn FrameSource>, String> {
         let p = parse::<T::Params>(params).map_err(flatten)?;

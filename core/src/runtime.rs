@@ -18,8 +18,8 @@ use serde_json::Value as Json;
 use crate::check::{CheckedGraph, CheckedNode, SOURCE_ID, TRAIN_ID};
 use crate::diag::{Diagnostic, Report};
 use crate::plugin::{
-    BuildContext, BuiltNode, FinishContext, FrameContext, FrameInfo, FrameSource, Inputs, Mode, Node,
-    NodeError, Outputs, StatefulNode,
+    BuildContext, BuiltNode, FinishContext, FrameContext, FrameInfo, FrameSource, Inputs, Mode,
+    Node, NodeError, Outputs, StatefulNode,
 };
 use crate::registry::Registry;
 use crate::seed::{frame_seed, node_seed};
@@ -67,7 +67,12 @@ impl TimingStats {
     /// Statistics of a list of durations in ms.
     pub fn of(ms: &[f64]) -> TimingStats {
         if ms.is_empty() {
-            return TimingStats { count: 0, mean_ms: 0.0, p50_ms: 0.0, p95_ms: 0.0 };
+            return TimingStats {
+                count: 0,
+                mean_ms: 0.0,
+                p50_ms: 0.0,
+                p95_ms: 0.0,
+            };
         }
         let mut s = ms.to_vec();
         s.sort_by(f64::total_cmp);
@@ -131,7 +136,11 @@ struct FrameState {
 }
 
 /// Runs a checked graph to the end of its source.
-pub fn run(graph: &CheckedGraph, registry: &Registry, opts: &RunOptions) -> Result<RunSummary, RunError> {
+pub fn run(
+    graph: &CheckedGraph,
+    registry: &Registry,
+    opts: &RunOptions,
+) -> Result<RunSummary, RunError> {
     let threads = opts.threads.max(1);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -156,7 +165,11 @@ fn frame_label(info: &FrameInfo) -> String {
 }
 
 impl<'a> Runner<'a> {
-    fn new(graph: &'a CheckedGraph, registry: &Registry, opts: &'a RunOptions) -> Result<Self, RunError> {
+    fn new(
+        graph: &'a CheckedGraph,
+        registry: &Registry,
+        opts: &'a RunOptions,
+    ) -> Result<Self, RunError> {
         let spec = &graph.spec;
         let mut report = Report::default();
         let ctx = |id: &'a str| BuildContext {
@@ -170,7 +183,10 @@ impl<'a> Runner<'a> {
         };
         let (source_id, source_loc) = match graph.mode {
             Mode::Run => (SOURCE_ID, spec.source.loc),
-            Mode::Train => (TRAIN_ID, spec.train.as_ref().map_or(spec.source.loc, |t| t.loc)),
+            Mode::Train => (
+                TRAIN_ID,
+                spec.train.as_ref().map_or(spec.source.loc, |t| t.loc),
+            ),
         };
         let source = registry
             .get(&graph.source.plugin)
@@ -179,8 +195,12 @@ impl<'a> Runner<'a> {
         let source = match source {
             Ok(s) => Some(s),
             Err(e) => {
-                let d = Diagnostic::new(&spec.file, source_loc, format!("cannot open the source: {e}"))
-                    .node(source_id, Some(&graph.source.plugin));
+                let d = Diagnostic::new(
+                    &spec.file,
+                    source_loc,
+                    format!("cannot open the source: {e}"),
+                )
+                .node(source_id, Some(&graph.source.plugin));
                 report.push(d);
                 None
             }
@@ -194,11 +214,19 @@ impl<'a> Runner<'a> {
             match built {
                 Ok(BuiltNode::Stateless(b)) => nodes.push(Exec::Stateless(b)),
                 Ok(BuiltNode::Stateful(b)) => nodes.push(Exec::Stateful(Mutex::new((b, None)))),
-                Err(e) => report.push(Diagnostic::new(&spec.file, n.loc, e).node(&n.id, Some(&n.plugin))),
+                Err(e) => {
+                    report.push(Diagnostic::new(&spec.file, n.loc, e).node(&n.id, Some(&n.plugin)))
+                }
             }
         }
         match source {
-            Some(source) if report.is_empty() => Ok(Runner { graph, opts, source, source_id, nodes }),
+            Some(source) if report.is_empty() => Ok(Runner {
+                graph,
+                opts,
+                source,
+                source_id,
+                nodes,
+            }),
             _ => Err(RunError::Setup(report)),
         }
     }
@@ -217,10 +245,14 @@ impl<'a> Runner<'a> {
                 let results: Vec<Result<f64, String>> = match node {
                     Exec::Stateless(n) => states
                         .par_iter_mut()
-                        .map(|st| self.step(cn, &frames[st.index], st, |ctx, inp| n.process(ctx, inp)))
+                        .map(|st| {
+                            self.step(cn, &frames[st.index], st, |ctx, inp| n.process(ctx, inp))
+                        })
                         .collect(),
                     Exec::Stateful(m) => {
-                        let mut guard = m.lock().map_err(|_| RunError::Failed(format!("node `{}` panicked earlier", cn.id)))?;
+                        let mut guard = m.lock().map_err(|_| {
+                            RunError::Failed(format!("node `{}` panicked earlier", cn.id))
+                        })?;
                         let (n, last_seq) = &mut *guard;
                         let mut out = Vec::with_capacity(states.len());
                         for st in states.iter_mut() {
@@ -246,7 +278,12 @@ impl<'a> Runner<'a> {
         self.finish(total, threads, timings)
     }
 
-    fn load(&self, frames: &[FrameInfo], range: std::ops::Range<usize>, times: &mut Vec<f64>) -> Result<Vec<FrameState>, RunError> {
+    fn load(
+        &self,
+        frames: &[FrameInfo],
+        range: std::ops::Range<usize>,
+        times: &mut Vec<f64>,
+    ) -> Result<Vec<FrameState>, RunError> {
         let seed = self.graph.spec.seed;
         let loaded: Vec<_> = range
             .into_par_iter()
@@ -259,10 +296,18 @@ impl<'a> Runner<'a> {
         let mut states = Vec::with_capacity(loaded.len());
         for (i, f, ms) in loaded {
             let f = f.map_err(|e| {
-                RunError::Failed(format!("source `{}` failed on {}: {e}", self.graph.source.plugin, frame_label(&frames[i])))
+                RunError::Failed(format!(
+                    "source `{}` failed on {}: {e}",
+                    self.graph.source.plugin,
+                    frame_label(&frames[i])
+                ))
             })?;
             if let Err(e) = f.cloud.check_consistent() {
-                return Err(RunError::Failed(format!("source `{}` gave an inconsistent cloud for {}: {e}", self.graph.source.plugin, frame_label(&frames[i]))));
+                return Err(RunError::Failed(format!(
+                    "source `{}` gave an inconsistent cloud for {}: {e}",
+                    self.graph.source.plugin,
+                    frame_label(&frames[i])
+                )));
             }
             times.push(ms);
             let mut slots = vec![None; self.graph.slots];
@@ -278,14 +323,31 @@ impl<'a> Runner<'a> {
     }
 
     /// Runs one node on one frame and stores its outputs; returns the time taken in ms.
-    fn step<F>(&self, cn: &CheckedNode, info: &FrameInfo, st: &mut FrameState, f: F) -> Result<f64, String>
+    fn step<F>(
+        &self,
+        cn: &CheckedNode,
+        info: &FrameInfo,
+        st: &mut FrameState,
+        f: F,
+    ) -> Result<f64, String>
     where
         F: FnOnce(&FrameContext, &Inputs) -> Result<Outputs, NodeError>,
     {
         let spec = &self.graph.spec;
-        let fail = |m: &str| format!("node `{}` ({}) failed on {}: {m}", cn.id, cn.plugin, frame_label(info));
+        let fail = |m: &str| {
+            format!(
+                "node `{}` ({}) failed on {}: {m}",
+                cn.id,
+                cn.plugin,
+                frame_label(info)
+            )
+        };
         let inputs = Inputs {
-            slots: cn.inputs.iter().map(|(name, slot)| (*name, slot.and_then(|s| st.slots[s].as_ref()))).collect(),
+            slots: cn
+                .inputs
+                .iter()
+                .map(|(name, slot)| (*name, slot.and_then(|s| st.slots[s].as_ref())))
+                .collect(),
         };
         let ctx = FrameContext {
             node_id: &cn.id,
@@ -305,13 +367,20 @@ impl<'a> Runner<'a> {
         drop(inputs);
         for (name, _) in &out.values {
             if !cn.outputs.iter().any(|(n, _, _)| n == name) {
-                return Err(fail(&format!("produced `{name}`, which is not one of its outputs")));
+                return Err(fail(&format!(
+                    "produced `{name}`, which is not one of its outputs"
+                )));
             }
         }
         for (name, ty, slot) in &cn.outputs {
             match out.get(name) {
                 Some(v) if v.port_type() == *ty => st.slots[*slot] = Some(v.clone()),
-                Some(v) => return Err(fail(&format!("output `{name}` should be {ty} but is {}", v.port_type()))),
+                Some(v) => {
+                    return Err(fail(&format!(
+                        "output `{name}` should be {ty} but is {}",
+                        v.port_type()
+                    )));
+                }
                 None => return Err(fail(&format!("did not produce its output `{name}`"))),
             }
         }
@@ -319,7 +388,12 @@ impl<'a> Runner<'a> {
         Ok(ms)
     }
 
-    fn finish(self, frames: usize, threads: usize, timings: Vec<Vec<f64>>) -> Result<RunSummary, RunError> {
+    fn finish(
+        self,
+        frames: usize,
+        threads: usize,
+        timings: Vec<Vec<f64>>,
+    ) -> Result<RunSummary, RunError> {
         let spec = &self.graph.spec;
         let mut metrics = BTreeMap::new();
         for (k, node) in self.nodes.iter().enumerate() {
@@ -337,7 +411,12 @@ impl<'a> Runner<'a> {
                     Err(_) => Err(NodeError::new("panicked earlier")),
                 },
             }
-            .map_err(|e| RunError::Failed(format!("node `{}` ({}) failed at the end of the stream: {}", cn.id, cn.plugin, e.message)))?;
+            .map_err(|e| {
+                RunError::Failed(format!(
+                    "node `{}` ({}) failed at the end of the stream: {}",
+                    cn.id, cn.plugin, e.message
+                ))
+            })?;
             if let Some(m) = m {
                 metrics.insert(cn.id.clone(), serde_json::to_value(m).unwrap_or(Json::Null));
             }
@@ -364,7 +443,12 @@ impl<'a> Runner<'a> {
                     Err(_) => Err(NodeError::new("panicked earlier")),
                 },
             };
-            r.map_err(|e| RunError::Failed(format!("node `{}` failed after the run: {}", self.graph.nodes[k].id, e.message)))?;
+            r.map_err(|e| {
+                RunError::Failed(format!(
+                    "node `{}` failed after the run: {}",
+                    self.graph.nodes[k].id, e.message
+                ))
+            })?;
         }
         if let Some(dir) = &self.opts.out_dir {
             let path = dir.join("summary.json");
@@ -384,7 +468,10 @@ mod tests {
     fn timing_percentiles_use_nearest_rank() {
         let ms: Vec<f64> = (1..=20).map(f64::from).collect();
         let s = TimingStats::of(&ms);
-        assert_eq!((s.count, s.mean_ms, s.p50_ms, s.p95_ms), (20, 10.5, 10.0, 19.0));
+        assert_eq!(
+            (s.count, s.mean_ms, s.p50_ms, s.p95_ms),
+            (20, 10.5, 10.0, 19.0)
+        );
         assert_eq!(TimingStats::of(&[]).count, 0);
     }
 }

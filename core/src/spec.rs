@@ -101,14 +101,20 @@ pub struct GraphSpec {
 }
 
 /// Top-level keys a graph file may have.
-const TOP_KEYS: [&str; 9] = ["flow", "name", "seed", "classes", "source", "train", "nodes", "compare", "sweep"];
+const TOP_KEYS: [&str; 9] = [
+    "flow", "name", "seed", "classes", "source", "train", "nodes", "compare", "sweep",
+];
 
 /// Reads and parses a graph file; YAML unless the extension is `.ron`.
 pub fn load(path: &Path) -> Result<GraphSpec, Report> {
     let text = std::fs::read_to_string(path).map_err(|e| {
         let src = SourceText::new(path, "");
         let mut r = Report::default();
-        r.push(Diagnostic::new(&src, Loc::default(), format!("cannot read the graph file: {e}")));
+        r.push(Diagnostic::new(
+            &src,
+            Loc::default(),
+            format!("cannot read the graph file: {e}"),
+        ));
         r
     })?;
     parse(path, &text)
@@ -117,16 +123,30 @@ pub fn load(path: &Path) -> Result<GraphSpec, Report> {
 /// Parses a graph from text; `path` decides the format (`.ron` or YAML) and names it.
 pub fn parse(path: &Path, text: &str) -> Result<GraphSpec, Report> {
     let file = SourceText::new(path, text);
-    let is_ron = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("ron"));
-    let tree = if is_ron { parse_ron(text) } else { parse_yaml(text) };
+    let is_ron = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("ron"));
+    let tree = if is_ron {
+        parse_ron(text)
+    } else {
+        parse_yaml(text)
+    };
     let tree = tree.map_err(|e| {
         let mut r = Report::default();
         let what = if is_ron { "RON" } else { "YAML" };
-        r.push(Diagnostic::new(&file, e.loc, format!("{what} syntax error: {}", e.message)));
+        r.push(Diagnostic::new(
+            &file,
+            e.loc,
+            format!("{what} syntax error: {}", e.message),
+        ));
         r
     })?;
     let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    Reader { file, report: Report::default() }.graph(tree, dir)
+    Reader {
+        file,
+        report: Report::default(),
+    }
+    .graph(tree, dir)
 }
 
 struct Reader {
@@ -145,14 +165,24 @@ impl Reader {
 
     fn graph(mut self, tree: SValue, dir: PathBuf) -> Result<GraphSpec, Report> {
         let SKind::Map(entries) = &tree.kind else {
-            self.err(self.at(tree.loc, format!("a graph file is a map with `name`, `source` and `nodes`, not {}", tree.kind_name())));
+            self.err(self.at(
+                tree.loc,
+                format!(
+                    "a graph file is a map with `name`, `source` and `nodes`, not {}",
+                    tree.kind_name()
+                ),
+            ));
             return Err(self.report);
         };
         for e in entries {
             if !TOP_KEYS.contains(&e.key.as_str()) {
                 let help = did_you_mean(&e.key, TOP_KEYS).map(|s| format!("did you mean `{s}`?"));
                 let help = help.unwrap_or_else(|| format!("the keys are: {}", TOP_KEYS.join(", ")));
-                self.err(self.at(e.loc, format!("unknown key `{}`", e.key)).field(&e.key).help(help));
+                self.err(
+                    self.at(e.loc, format!("unknown key `{}`", e.key))
+                        .field(&e.key)
+                        .help(help),
+                );
             }
         }
         let flow = match tree.get("flow") {
@@ -160,7 +190,10 @@ impl Reader {
             Some(e) => match e.value.kind {
                 SKind::Int(v) if v == FORMAT_VERSION => v,
                 _ => {
-                    let msg = format!("unsupported file-format version {}; this flow reads version {FORMAT_VERSION}", e.value.render());
+                    let msg = format!(
+                        "unsupported file-format version {}; this flow reads version {FORMAT_VERSION}",
+                        e.value.render()
+                    );
                     self.err(self.at(e.value.loc, msg).field("flow"));
                     FORMAT_VERSION
                 }
@@ -178,7 +211,10 @@ impl Reader {
             Some(e) => match e.value.kind {
                 SKind::Int(v) if v >= 0 => v as u64,
                 _ => {
-                    let msg = format!("`seed` must be a non-negative integer, not {}", e.value.render());
+                    let msg = format!(
+                        "`seed` must be a non-negative integer, not {}",
+                        e.value.render()
+                    );
                     self.err(self.at(e.value.loc, msg).field("seed"));
                     0
                 }
@@ -191,7 +227,10 @@ impl Reader {
         let source = match tree.get("source") {
             Some(e) => self.source(e),
             None => {
-                self.err(self.at(tree.loc, "missing key `source` (where frames come from)").field("source"));
+                self.err(
+                    self.at(tree.loc, "missing key `source` (where frames come from)")
+                        .field("source"),
+                );
                 None
             }
         };
@@ -242,11 +281,18 @@ impl Reader {
 
     fn strings(&mut self, e: &Entry) -> Vec<String> {
         match &e.value.kind {
-            SKind::Seq(items) if items.iter().all(|i| i.as_str().is_some()) => {
-                items.iter().filter_map(|i| i.as_str().map(str::to_string)).collect()
-            }
+            SKind::Seq(items) if items.iter().all(|i| i.as_str().is_some()) => items
+                .iter()
+                .filter_map(|i| i.as_str().map(str::to_string))
+                .collect(),
             _ => {
-                self.err(self.at(e.value.loc, format!("`{}` must be a list of strings", e.key)).field(&e.key));
+                self.err(
+                    self.at(
+                        e.value.loc,
+                        format!("`{}` must be a list of strings", e.key),
+                    )
+                    .field(&e.key),
+                );
                 Vec::new()
             }
         }
@@ -255,21 +301,30 @@ impl Reader {
     fn source(&mut self, e: &Entry) -> Option<SourceSpec> {
         let v = &e.value;
         if !matches!(v.kind, SKind::Map(_)) {
-            let msg = format!("`{}` must be a map `{{plugin: NAME, params: {{...}}}}`, not {}", e.key, v.kind_name());
+            let msg = format!(
+                "`{}` must be a map `{{plugin: NAME, params: {{...}}}}`, not {}",
+                e.key,
+                v.kind_name()
+            );
             self.err(self.at(v.loc, msg).field(&e.key));
             return None;
         }
         self.unknown_keys(v, &["plugin", "params"], Some(&e.key));
         let plugin = v.get("plugin");
         let Some(p) = plugin else {
-            self.err(self.at(v.loc, format!("`{}` needs a `plugin`", e.key)).field("plugin"));
+            self.err(
+                self.at(v.loc, format!("`{}` needs a `plugin`", e.key))
+                    .field("plugin"),
+            );
             return None;
         };
         let name = self.string(p, None)?;
         Some(SourceSpec {
             plugin: name,
             plugin_loc: p.value.loc,
-            params: v.get("params").map_or_else(SValue::empty_map, |e| e.value.clone()),
+            params: v
+                .get("params")
+                .map_or_else(SValue::empty_map, |e| e.value.clone()),
             loc: v.loc,
         })
     }
@@ -278,8 +333,10 @@ impl Reader {
         let SKind::Map(entries) = &v.kind else { return };
         for e in entries {
             if !keys.contains(&e.key.as_str()) {
-                let help = did_you_mean(&e.key, keys.iter().copied())
-                    .map_or_else(|| format!("the keys are: {}", keys.join(", ")), |s| format!("did you mean `{s}`?"));
+                let help = did_you_mean(&e.key, keys.iter().copied()).map_or_else(
+                    || format!("the keys are: {}", keys.join(", ")),
+                    |s| format!("did you mean `{s}`?"),
+                );
                 let msg = format!("unknown key `{}`", e.key);
                 let mut d = self.at(e.loc, msg).field(&e.key).help(help);
                 if let Some(n) = node {
@@ -292,22 +349,42 @@ impl Reader {
 
     fn nodes(&mut self, e: &Entry) -> Vec<NodeSpec> {
         let SKind::Seq(items) = &e.value.kind else {
-            self.err(self.at(e.value.loc, format!("`nodes` must be a list, not {}", e.value.kind_name())).field("nodes"));
+            self.err(
+                self.at(
+                    e.value.loc,
+                    format!("`nodes` must be a list, not {}", e.value.kind_name()),
+                )
+                .field("nodes"),
+            );
             return Vec::new();
         };
-        items.iter().enumerate().filter_map(|(i, v)| self.node(i, v)).collect()
+        items
+            .iter()
+            .enumerate()
+            .filter_map(|(i, v)| self.node(i, v))
+            .collect()
     }
 
     fn node(&mut self, i: usize, v: &SValue) -> Option<NodeSpec> {
         if !matches!(v.kind, SKind::Map(_)) {
-            self.err(self.at(v.loc, format!("node {} must be a map with `id` and `plugin`, not {}", i + 1, v.kind_name())));
+            self.err(self.at(
+                v.loc,
+                format!(
+                    "node {} must be a map with `id` and `plugin`, not {}",
+                    i + 1,
+                    v.kind_name()
+                ),
+            ));
             return None;
         }
         let id_entry = v.get("id");
         let id = match id_entry {
             Some(e) => self.string(e, None),
             None => {
-                self.err(self.at(v.loc, format!("node {} has no `id`", i + 1)).field("id"));
+                self.err(
+                    self.at(v.loc, format!("node {} has no `id`", i + 1))
+                        .field("id"),
+                );
                 None
             }
         };
@@ -316,7 +393,11 @@ impl Reader {
         let plugin = match v.get("plugin") {
             Some(e) => self.string(e, Some(&label)).map(|s| (s, e.value.loc)),
             None => {
-                self.err(self.at(v.loc, "missing `plugin`").node(&label, None).field("plugin"));
+                self.err(
+                    self.at(v.loc, "missing `plugin`")
+                        .node(&label, None)
+                        .field("plugin"),
+                );
                 None
             }
         };
@@ -328,7 +409,9 @@ impl Reader {
             plugin,
             plugin_loc,
             inputs,
-            params: v.get("params").map_or_else(SValue::empty_map, |e| e.value.clone()),
+            params: v
+                .get("params")
+                .map_or_else(SValue::empty_map, |e| e.value.clone()),
             loc: v.loc,
         })
     }
@@ -342,7 +425,10 @@ impl Reader {
                     match e.value.as_str() {
                         Some(s) => named.push((e.key.clone(), e.loc, port_ref(s, e.value.loc))),
                         None => {
-                            let msg = format!("input `{}` must name an output (`node` or `node.port`)", e.key);
+                            let msg = format!(
+                                "input `{}` must name an output (`node` or `node.port`)",
+                                e.key
+                            );
                             self.err(self.at(e.value.loc, msg).node(node, None).field("in"));
                         }
                     }
@@ -350,7 +436,10 @@ impl Reader {
                 Some(InputSpec::Named(named))
             }
             _ => {
-                let msg = format!("`in` must be `node`, `node.port` or a map of input ports to outputs, not {}", v.kind_name());
+                let msg = format!(
+                    "`in` must be `node`, `node.port` or a map of input ports to outputs, not {}",
+                    v.kind_name()
+                );
                 self.err(self.at(v.loc, msg).node(node, None).field("in"));
                 None
             }
@@ -375,16 +464,21 @@ fn port_ref(s: &str, loc: Loc) -> PortRef {
 
 impl GraphSpec {
     /// Applies `--set node.param=value` (the value is YAML: `0.01`, `[1, 2]`, `name`).
-    pub fn set(&mut self, arg: &str) -> Result<(), Diagnostic> {
+    pub fn set(&mut self, arg: &str) -> Result<(), Box<Diagnostic>> {
         let text = SourceText::new("<command line>", format!("--set {arg}"));
-        let fail = |msg: String| Diagnostic::new(&text, Loc::new(1, 7), msg);
+        let fail = |msg: String| Box::new(Diagnostic::new(&text, Loc::new(1, 7), msg));
         let (key, value) = arg
             .split_once('=')
             .ok_or_else(|| fail(format!("`--set {arg}`: expected `node.param=value`")))?;
         let (node, field) = key
             .split_once('.')
             .ok_or_else(|| fail(format!("`--set {arg}`: expected `node.param=value`")))?;
-        let parsed = parse_yaml(value).map_err(|e| fail(format!("`--set {arg}`: the value is not valid YAML: {}", e.message)))?;
+        let parsed = parse_yaml(value).map_err(|e| {
+            fail(format!(
+                "`--set {arg}`: the value is not valid YAML: {}",
+                e.message
+            ))
+        })?;
         let parsed = SValue::new(parsed.kind);
         let ids: Vec<String> = ["source", "train"]
             .into_iter()
@@ -394,15 +488,20 @@ impl GraphSpec {
         let params = match node {
             "source" => Some(&mut self.source.params),
             "train" => self.train.as_mut().map(|t| &mut t.params),
-            id => self.nodes.iter_mut().find(|n| n.id == id).map(|n| &mut n.params),
+            id => self
+                .nodes
+                .iter_mut()
+                .find(|n| n.id == id)
+                .map(|n| &mut n.params),
         };
         let Some(params) = params else {
-            let help = did_you_mean(node, ids.iter().map(String::as_str)).map(|s| format!("did you mean `{s}`?"));
+            let help = did_you_mean(node, ids.iter().map(String::as_str))
+                .map(|s| format!("did you mean `{s}`?"));
             let d = fail(format!("`--set {arg}`: no node `{node}` in the graph")).field(field);
-            return Err(match help {
+            return Err(Box::new(match help {
                 Some(h) => d.help(h),
                 None => d.help(format!("the nodes are: {}", ids.join(", "))),
-            });
+            }));
         };
         if !matches!(params.kind, SKind::Map(_)) {
             params.kind = SKind::Map(Vec::new());
@@ -427,7 +526,10 @@ impl GraphSpec {
 
     /// The `--set` that changed this node's field, if any (the last one wins).
     pub fn override_of(&self, node: &str, field: &str) -> Option<&Override> {
-        self.overrides.iter().rev().find(|o| o.node == node && o.field == field)
+        self.overrides
+            .iter()
+            .rev()
+            .find(|o| o.node == node && o.field == field)
     }
 }
 
@@ -457,11 +559,17 @@ mod tests {
         let bad = "nmae: g\nsource: 3\nnodes:\n  - {plugin: x}\n  - {id: b, plugin: y, inn: a}\n";
         let r = parse(Path::new("g.yaml"), bad).unwrap_err();
         let all = r.to_string();
-        assert!(all.contains("g.yaml:1:1: field `nmae`: unknown key `nmae`"), "{all}");
+        assert!(
+            all.contains("g.yaml:1:1: field `nmae`: unknown key `nmae`"),
+            "{all}"
+        );
         assert!(all.contains("did you mean `name`?"), "{all}");
         assert!(all.contains("`source` must be a map"), "{all}");
         assert!(all.contains("node 1 has no `id`"), "{all}");
-        assert!(all.contains("node `b`: field `inn`: unknown key `inn`"), "{all}");
+        assert!(
+            all.contains("node `b`: field `inn`: unknown key `inn`"),
+            "{all}"
+        );
         assert!(all.contains("missing key `name`"), "{all}");
     }
 
@@ -470,8 +578,14 @@ mod tests {
         let mut g = parse(Path::new("g.yaml"), G).unwrap();
         g.set("source.frames=5").unwrap();
         g.set("a.scale=[1, 2]").unwrap();
-        assert_eq!(g.source.params.get("frames").unwrap().value.kind, SKind::Int(5));
-        assert!(matches!(g.nodes[0].params.get("scale").unwrap().value.kind, SKind::Seq(_)));
+        assert_eq!(
+            g.source.params.get("frames").unwrap().value.kind,
+            SKind::Int(5)
+        );
+        assert!(matches!(
+            g.nodes[0].params.get("scale").unwrap().value.kind,
+            SKind::Seq(_)
+        ));
         let e = g.set("aa.k=1").unwrap_err();
         assert!(e.to_string().contains("no node `aa`"), "{e}");
         assert!(g.set("nodot=1").is_err());

@@ -102,7 +102,11 @@ impl SValue {
             SKind::Float(f) => serde_json::Number::from_f64(*f).map_or(J::Null, J::Number),
             SKind::Str(s) => J::String(s.clone()),
             SKind::Seq(v) => J::Array(v.iter().map(SValue::to_json).collect()),
-            SKind::Map(m) => J::Object(m.iter().map(|e| (e.key.clone(), e.value.to_json())).collect()),
+            SKind::Map(m) => J::Object(
+                m.iter()
+                    .map(|e| (e.key.clone(), e.value.to_json()))
+                    .collect(),
+            ),
         }
     }
 
@@ -128,7 +132,10 @@ impl<'de> Deserialize<'de> for YamlChild {
 
 impl<'de> Child<'de> for YamlChild {
     fn into_svalue(self) -> SValue {
-        let loc = Loc::new(self.0.referenced.line() as u32, self.0.referenced.column() as u32);
+        let loc = Loc::new(
+            self.0.referenced.line() as u32,
+            self.0.referenced.column() as u32,
+        );
         SValue {
             loc,
             kind: self.0.value.0,
@@ -262,11 +269,15 @@ pub fn parse_yaml(text: &str) -> Result<SValue, SyntaxError> {
 
 /// Parses RON text into a value tree, then finds each key's position in the text.
 pub fn parse_ron(text: &str) -> Result<SValue, SyntaxError> {
-    let opts = ron::Options::default().with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME);
-    let mut v = opts.from_str::<PlainChild>(text).map(PlainChild::into_svalue).map_err(|e| SyntaxError {
-        loc: Loc::new(e.span.start.line as u32, e.span.start.col as u32),
-        message: e.code.to_string(),
-    })?;
+    let opts =
+        ron::Options::default().with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME);
+    let mut v = opts
+        .from_str::<PlainChild>(text)
+        .map(PlainChild::into_svalue)
+        .map_err(|e| SyntaxError {
+            loc: Loc::new(e.span.start.line as u32, e.span.start.col as u32),
+            message: e.code.to_string(),
+        })?;
     let starts = line_starts(text);
     locate(text, &starts, &mut v, skip_trivia(text, 0));
     Ok(v)
@@ -387,7 +398,10 @@ fn find_key(region: &str, key: &str) -> Option<usize> {
                 while j < b.len() && b[j] != b'"' {
                     j += if b[j] == b'\\' { 2 } else { 1 };
                 }
-                if depth == 1 && region.get(start + 1..j) == Some(key) && followed_by_colon(region, j + 1) {
+                if depth == 1
+                    && region.get(start + 1..j) == Some(key)
+                    && followed_by_colon(region, j + 1)
+                {
                     return Some(start);
                 }
             }
@@ -409,7 +423,9 @@ fn find_key(region: &str, key: &str) -> Option<usize> {
 }
 
 fn followed_by_colon(region: &str, i: usize) -> bool {
-    region.get(i..).is_some_and(|r| r.trim_start().starts_with(':'))
+    region
+        .get(i..)
+        .is_some_and(|r| r.trim_start().starts_with(':'))
 }
 
 #[cfg(test)]
@@ -420,7 +436,9 @@ mod tests {
     fn yaml_keeps_positions_of_keys_and_values() {
         let v = parse_yaml("name: g\nnodes:\n  - id: a\n    params: {k: 3, r: 0.5}\n").unwrap();
         let nodes = &v.get("nodes").unwrap().value;
-        let SKind::Seq(items) = &nodes.kind else { panic!() };
+        let SKind::Seq(items) = &nodes.kind else {
+            panic!()
+        };
         let params = &items[0].get("params").unwrap().value;
         let r = params.get("r").unwrap();
         assert_eq!(r.loc, Loc::new(4, 20));
@@ -446,7 +464,9 @@ mod tests {
     fn ron_values_are_located_by_scanning() {
         let text = "(\n  name: \"g\",\n  nodes: [\n    (id: \"a\", params: {\"k\": 3}),\n    (id: \"b\"),\n  ],\n)\n";
         let v = parse_ron(text).unwrap();
-        let SKind::Seq(items) = &v.get("nodes").unwrap().value.kind else { panic!() };
+        let SKind::Seq(items) = &v.get("nodes").unwrap().value.kind else {
+            panic!()
+        };
         assert_eq!(items.len(), 2);
         assert_eq!(items[1].get("id").unwrap().loc, Loc::new(5, 6));
         let k = items[0].get("params").unwrap().value.get("k").unwrap();

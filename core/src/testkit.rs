@@ -11,8 +11,8 @@ use serde::Deserialize;
 use crate::cloud::PointCloud;
 use crate::objects::{Object, Objects};
 use crate::plugin::{
-    BuildContext, BuiltNode, FinishContext, FrameContext, FrameInfo, FrameSource, Inputs, Node, NodeResult,
-    Outputs, ParamIssue, Params, Plugin, PortSpec, Source, SourceFrame, StatefulNode,
+    BuildContext, BuiltNode, FinishContext, FrameContext, FrameInfo, FrameSource, Inputs, Node,
+    NodeResult, Outputs, ParamIssue, Params, Plugin, PortSpec, Source, SourceFrame, StatefulNode,
 };
 use crate::registry::Registry;
 use crate::seed::rng;
@@ -84,11 +84,17 @@ impl Source for Frames {
         let infos = (0..p.frames)
             .map(|i| FrameInfo {
                 name: format!("frame_{i:06}"),
-                sequence: if p.per_sequence == 0 { String::new() } else { format!("seq_{:02}", i / p.per_sequence) },
+                sequence: i
+                    .checked_div(p.per_sequence)
+                    .map_or(String::new(), |s| format!("seq_{s:02}")),
                 path: None,
             })
             .collect();
-        Ok(Box::new(FramesSource { infos, points: p.points, side: p.side_m as f32 }))
+        Ok(Box::new(FramesSource {
+            infos,
+            points: p.points,
+            side: p.side_m as f32,
+        }))
     }
 }
 
@@ -104,7 +110,11 @@ impl FrameSource for FramesSource {
         let instance = (0..self.points).map(|i| (i % 3) as i32 - 1).collect();
         Ok(SourceFrame {
             cloud: PointCloud::from_points(points),
-            truth: Some(Truth { instance: Some(instance), class: None, objects: Vec::new() }),
+            truth: Some(Truth {
+                instance: Some(instance),
+                class: None,
+                objects: Vec::new(),
+            }),
         })
     }
 }
@@ -182,7 +192,9 @@ impl Plugin for Jitter {
         cloud_out()
     }
     fn build(&self, p: JitterParams, _: &BuildContext) -> Result<BuiltNode, String> {
-        Ok(BuiltNode::Stateless(Box::new(JitterNode(p.amount_m as f32))))
+        Ok(BuiltNode::Stateless(Box::new(JitterNode(
+            p.amount_m as f32,
+        ))))
     }
 }
 
@@ -216,7 +228,11 @@ impl Plugin for Count {
         cloud_in()
     }
     fn outputs(&self) -> Vec<PortSpec> {
-        vec![PortSpec::new("metrics", PortType::Metrics, "running counts")]
+        vec![PortSpec::new(
+            "metrics",
+            PortType::Metrics,
+            "running counts",
+        )]
     }
     fn stateful(&self) -> bool {
         true
@@ -282,7 +298,10 @@ fn default_chunk() -> usize {
 impl Params for SplitParams {
     fn validate(&self) -> Vec<ParamIssue> {
         if self.chunk > 1_000_000 {
-            vec![ParamIssue::new("chunk", "at most 1000000 points per object")]
+            vec![ParamIssue::new(
+                "chunk",
+                "at most 1000000 points per object",
+            )]
         } else {
             Vec::new()
         }
@@ -324,8 +343,13 @@ impl Node for SplitNode {
             .chunks(self.0)
             .map(|ix| Object::from_indices(c, ix.to_vec()))
             .collect();
-        let objects = Objects { cloud: Arc::clone(c), items };
-        Ok(Outputs::new().with("objects", objects).with("rest", c.clone()))
+        let objects = Objects {
+            cloud: Arc::clone(c),
+            items,
+        };
+        Ok(Outputs::new()
+            .with("objects", objects)
+            .with("rest", c.clone()))
     }
 }
 
@@ -360,7 +384,10 @@ impl Node for JoinNode {
     fn process(&self, _: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
         let mut m = Metrics::new();
         m.insert("points".into(), inputs.cloud("cloud")?.len().into());
-        m.insert("objects".into(), inputs.objects("objects")?.items.len().into());
+        m.insert(
+            "objects".into(),
+            inputs.objects("objects")?.items.len().into(),
+        );
         Ok(Outputs::new().with("metrics", m))
     }
 }

@@ -15,15 +15,27 @@ fn the_example_plugin_runs_in_a_graph() {
     let dir = tempfile::tempdir().unwrap();
     let o = example(&["run", "graph.yaml", "--out", dir.path().to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let s: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["metrics"]["count"]["frames"], 4);
     assert_eq!(s["timings"]["scale"]["count"], 4);
 
     // The same graph with factor 1 gives other coordinates, so the plugin really ran.
-    let o2 = example(&["run", "graph.yaml", "--set", "scale.factor=1.0", "--out", dir.path().to_str().unwrap()]);
+    let o2 = example(&[
+        "run",
+        "graph.yaml",
+        "--set",
+        "scale.factor=1.0",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
     assert!(o2.status.success());
-    let s2: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
-    assert_ne!(s["metrics"]["count"]["checksum"], s2["metrics"]["count"]["checksum"]);
+    let s2: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
+    assert_ne!(
+        s["metrics"]["count"]["checksum"],
+        s2["metrics"]["count"]["checksum"]
+    );
 }
 
 #[test]

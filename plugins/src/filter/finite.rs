@@ -26,7 +26,11 @@ impl Plugin for Finite {
         "drops points with a NaN or infinite coordinate (invalid returns)"
     }
     fn inputs(&self) -> Vec<PortSpec> {
-        vec![PortSpec::new("cloud", PortType::Cloud, "cloud, possibly with invalid points")]
+        vec![PortSpec::new(
+            "cloud",
+            PortType::Cloud,
+            "cloud, possibly with invalid points",
+        )]
     }
     fn outputs(&self) -> Vec<PortSpec> {
         vec![PortSpec::new("cloud", PortType::Cloud, "the finite points")]
@@ -65,7 +69,12 @@ mod tests {
 
     #[test]
     fn drops_nan_and_inf_and_keeps_attributes() {
-        let mut c = PointCloud::from_points(vec![[0.0, 0.0, 1.0], [f32::NAN, 0.0, 0.0], [1.0, f32::INFINITY, 0.0], [2.0, 2.0, 2.0]]);
+        let mut c = PointCloud::from_points(vec![
+            [0.0, 0.0, 1.0],
+            [f32::NAN, 0.0, 0.0],
+            [1.0, f32::INFINITY, 0.0],
+            [2.0, 2.0, 2.0],
+        ]);
         c.width = 2;
         c.height = 2;
         c.intensity = Some(vec![1.0, 2.0, 3.0, 4.0]);

@@ -29,7 +29,8 @@ impl Params for PassthroughParams {
             .into_iter()
             .filter_map(|(axis, r)| {
                 let [lo, hi] = r?;
-                (!(lo <= hi)).then(|| ParamIssue::new(axis, format!("range [{lo}, {hi}] has min > max")))
+                (lo > hi)
+                    .then(|| ParamIssue::new(axis, format!("range [{lo}, {hi}] has min > max")))
             })
             .collect()
     }
@@ -73,7 +74,8 @@ impl Node for PassthroughNode {
 /// `-0.1` keeps a point stored as `-0.1f32`.
 pub fn crop(cloud: &PointCloud, ranges: [Option<[f64; 2]>; 3], negative: bool) -> PointCloud {
     let ranges = ranges.map(|r| r.map(|[lo, hi]| [lo as f32, hi as f32]));
-    let inside = |p: &[f32; 3]| (0..3).all(|k| ranges[k].is_none_or(|[lo, hi]| (lo..=hi).contains(&p[k])));
+    let inside =
+        |p: &[f32; 3]| (0..3).all(|k| ranges[k].is_none_or(|[lo, hi]| (lo..=hi).contains(&p[k])));
     let keep: Vec<usize> = (0..cloud.len())
         .filter(|&i| {
             let p = &cloud.points[i];
@@ -89,16 +91,29 @@ mod tests {
 
     #[test]
     fn keeps_inside_inclusive_and_inverts_with_negative() {
-        let c = PointCloud::from_points(vec![[0.0, 0.0, 0.5], [0.2, 0.0, 0.5], [-0.1, 0.1, 0.4], [f32::NAN, 0.0, 0.0]]);
+        let c = PointCloud::from_points(vec![
+            [0.0, 0.0, 0.5],
+            [0.2, 0.0, 0.5],
+            [-0.1, 0.1, 0.4],
+            [f32::NAN, 0.0, 0.0],
+        ]);
         let r = [Some([-0.1, 0.1]), None, Some([0.0, 0.5])];
-        assert_eq!(crop(&c, r, false).points, vec![[0.0, 0.0, 0.5], [-0.1, 0.1, 0.4]]);
+        assert_eq!(
+            crop(&c, r, false).points,
+            vec![[0.0, 0.0, 0.5], [-0.1, 0.1, 0.4]]
+        );
         assert_eq!(crop(&c, r, true).points, vec![[0.2, 0.0, 0.5]]);
         assert_eq!(crop(&c, [None; 3], false).len(), 3);
     }
 
     #[test]
     fn min_above_max_is_a_parameter_error() {
-        let p = PassthroughParams { x: Some([1.0, 0.0]), y: None, z: None, negative: false };
+        let p = PassthroughParams {
+            x: Some([1.0, 0.0]),
+            y: None,
+            z: None,
+            negative: false,
+        };
         assert_eq!(p.validate()[0].field, "x");
     }
 }
