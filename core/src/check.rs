@@ -480,3 +480,37 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
         slots,
     })
 }
+
+impl CheckedGraph {
+    /// The value slot of `node.port` (`node` alone: its default output; `source`: the frames).
+    pub fn slot_of(&self, reference: &str) -> Result<usize, String> {
+        let (node, port) = match reference.split_once('.') {
+            Some((n, p)) => (n, Some(p)),
+            None => (reference, None),
+        };
+        if node == SOURCE_ID || node == TRAIN_ID {
+            return match port {
+                None | Some("cloud") => Ok(0),
+                Some(p) => Err(format!("the source has no output `{p}`; it has `cloud`")),
+            };
+        }
+        let Some(n) = self.nodes.iter().find(|n| n.id == node) else {
+            let ids = self.nodes.iter().map(|n| n.id.as_str());
+            let hint =
+                did_you_mean(node, ids).map_or(String::new(), |s| format!("; did you mean `{s}`?"));
+            return Err(format!("no node `{node}` in the graph{hint}"));
+        };
+        let out = match port {
+            None => n.outputs.first(),
+            Some(p) => n.outputs.iter().find(|(name, _, _)| *name == p),
+        };
+        out.map(|(_, _, slot)| *slot).ok_or_else(|| {
+            let have: Vec<&str> = n.outputs.iter().map(|(name, _, _)| *name).collect();
+            format!(
+                "node `{node}` has no output `{}`; it has: {}",
+                port.unwrap_or(""),
+                have.join(", ")
+            )
+        })
+    }
+}

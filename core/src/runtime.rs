@@ -29,6 +29,20 @@ use crate::value::Value;
 /// Called after each batch with (frames done, frames in all).
 pub type ProgressFn = dyn Fn(usize, usize) + Send + Sync;
 
+/// Receives one port's value for every frame (`flow run --dump node.port DIR`).
+pub type TapFn = dyn Fn(&FrameInfo, &Value) -> Result<(), String> + Send + Sync;
+
+/// A port whose values are handed to a sink as frames pass, without editing the graph.
+#[derive(Clone)]
+pub struct Tap {
+    /// `node.port`, for messages.
+    pub label: String,
+    /// The value slot (from [`CheckedGraph::slot_of`]).
+    pub slot: usize,
+    /// Where the values go.
+    pub sink: Arc<TapFn>,
+}
+
 /// How to run a graph.
 #[derive(Clone)]
 pub struct RunOptions {
@@ -38,6 +52,8 @@ pub struct RunOptions {
     pub out_dir: Option<PathBuf>,
     /// Progress callback.
     pub progress: Option<Arc<ProgressFn>>,
+    /// Ports whose values are handed to sinks.
+    pub taps: Vec<Tap>,
 }
 
 impl Default for RunOptions {
@@ -46,6 +62,7 @@ impl Default for RunOptions {
             threads: rayon::current_num_threads(),
             out_dir: None,
             progress: None,
+            taps: Vec::new(),
         }
     }
 }
@@ -270,6 +287,7 @@ impl<'a> Runner<'a> {
                     timings[k + 1].push(r.map_err(RunError::Failed)?);
                 }
             }
+            self.tap(&frames, &states)?;
             start = end;
             if let Some(p) = &self.opts.progress {
                 p(end, total);
@@ -320,6 +338,24 @@ impl<'a> Runner<'a> {
             });
         }
         Ok(states)
+    }
+
+    /// Hands every tapped value of the batch to its sink, frames in parallel.
+    fn tap(&self, frames: &[FrameInfo], states: &[FrameState]) -> Result<(), RunError> {
+        if self.opts.taps.is_empty() {
+            return Ok(());
+        }
+        states.par_iter().try_for_each(|st| {
+            for t in &self.opts.taps {
+                if let Some(v) = st.slots.get(t.slot).and_then(Option::as_ref) {
+                    (t.sink)(&frames[st.index], v).map_err(|e| {
+                        let frame = frame_label(&frames[st.index]);
+                        RunError::Failed(format!("--dump {} failed on {frame}: {e}", t.label))
+                    })?;
+                }
+            }
+            Ok(())
+        })
     }
 
     /// Runs one node on one frame and stores its outputs; returns the time taken in ms.

@@ -250,6 +250,10 @@ struct CountNode {
     /// Order-sensitive hash of every coordinate seen.
     checksum: u64,
     order: Vec<String>,
+    /// Frames whose per-point truth matched the cloud's length.
+    truth_frames: u64,
+    /// True objects seen over all frames.
+    truth_objects: u64,
 }
 
 impl StatefulNode for CountNode {
@@ -263,6 +267,14 @@ impl StatefulNode for CountNode {
             }
         }
         self.order.push(ctx.name.to_string());
+        let truth_points = ctx
+            .truth
+            .and_then(|t| t.instance.as_ref())
+            .map_or(0, Vec::len);
+        if truth_points == c.len() && truth_points > 0 {
+            self.truth_frames += 1;
+        }
+        self.truth_objects += ctx.truth.map_or(0, |t| t.objects.len() as u64);
         let mut m = Metrics::new();
         m.insert("frames".into(), self.frames.into());
         Ok(Outputs::new().with("metrics", m))
@@ -277,6 +289,8 @@ impl StatefulNode for CountNode {
         m.insert("resets".into(), self.sequences.into());
         m.insert("checksum".into(), format!("{:016x}", self.checksum).into());
         m.insert("order".into(), self.order.clone().into());
+        m.insert("truth_frames".into(), self.truth_frames.into());
+        m.insert("truth_objects".into(), self.truth_objects.into());
         Ok(Some(m))
     }
 }

@@ -89,6 +89,12 @@ impl From<Objects> for Value {
     }
 }
 
+impl From<Arc<Objects>> for Value {
+    fn from(o: Arc<Objects>) -> Self {
+        Value::Objects(o)
+    }
+}
+
 impl From<Metrics> for Value {
     fn from(m: Metrics) -> Self {
         Value::Metrics(Arc::new(m))
