@@ -142,6 +142,13 @@ fn one_and_two_threads_give_identical_results() {
         assert_eq!(one["timings"][node]["count"], 10, "{node}");
         assert!(one["timings"][node]["p95_ms"].is_number());
     }
+    // Per-frame numbers a node notes are summarised per node.
+    let noted = &one["frame_metrics"]["split"]["objects"];
+    assert_eq!(
+        (noted["count"].as_u64(), noted["mean"].as_f64()),
+        (Some(10), Some(8.0))
+    );
+    assert_eq!(one["frame_metrics"], two["frame_metrics"]);
     assert_eq!(one["graph"], "engine");
     assert_eq!(one["seed"], 7);
     assert_eq!(one["frames"], 10);

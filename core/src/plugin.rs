@@ -185,6 +185,7 @@ impl<'a> Inputs<'a> {
 #[derive(Debug, Default)]
 pub struct Outputs {
     pub(crate) values: Vec<(&'static str, Value)>,
+    pub(crate) notes: Metrics,
 }
 
 impl Outputs {
@@ -202,6 +203,18 @@ impl Outputs {
     /// The value of output port `name`, if set.
     pub fn get(&self, name: &str) -> Option<&Value> {
         self.values.iter().find(|(n, _)| *n == name).map(|(_, v)| v)
+    }
+
+    /// Records a per-frame number (a cluster count, an inlier ratio); the run summary
+    /// gives its count, mean, min and max per node under `frame_metrics`.
+    pub fn note(mut self, key: &str, value: f64) -> Outputs {
+        self.notes.insert(key.to_string(), serde_json::json!(value));
+        self
+    }
+
+    /// The per-frame numbers recorded with [`Outputs::note`].
+    pub fn notes(&self) -> &Metrics {
+        &self.notes
     }
 }
 

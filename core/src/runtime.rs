@@ -24,7 +24,7 @@ use crate::plugin::{
 use crate::registry::Registry;
 use crate::seed::{frame_seed, node_seed};
 use crate::truth::Truth;
-use crate::value::Value;
+use crate::value::{Metrics, Value};
 
 /// Called after each batch with (frames done, frames in all).
 pub type ProgressFn = dyn Fn(usize, usize) + Send + Sync;
@@ -118,6 +118,52 @@ pub struct RunSummary {
     pub metrics: BTreeMap<String, Json>,
     /// Timing statistics by node id (the source's under `source`).
     pub timings: BTreeMap<String, TimingStats>,
+    /// Per-frame numbers noted by nodes ([`Outputs::note`]), summarised by node and key.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub frame_metrics: BTreeMap<String, BTreeMap<String, NoteStats>>,
+}
+
+/// Count, mean, min and max of a number a node noted on each frame.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct NoteStats {
+    /// Frames that noted it.
+    pub count: usize,
+    /// Mean over those frames.
+    pub mean: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl NoteStats {
+    fn add(&mut self, x: f64) {
+        self.mean += (x - self.mean) / (self.count + 1) as f64;
+        self.count += 1;
+        self.min = self.min.min(x);
+        self.max = self.max.max(x);
+    }
+}
+
+/// Folds the notes of a batch (frames in order) into per-node statistics.
+fn fold_notes(acc: &mut [BTreeMap<String, NoteStats>], states: &[FrameState]) {
+    for st in states {
+        for (k, notes) in st.notes.iter().enumerate() {
+            for (key, v) in notes {
+                if let Some(x) = v.as_f64() {
+                    acc[k]
+                        .entry(key.clone())
+                        .or_insert(NoteStats {
+                            count: 0,
+                            mean: 0.0,
+                            min: x,
+                            max: x,
+                        })
+                        .add(x);
+                }
+            }
+        }
+    }
 }
 
 /// Why a run stopped.
@@ -150,6 +196,8 @@ struct FrameState {
     slots: Vec<Option<Value>>,
     truth: Option<Arc<Truth>>,
     timings: Vec<(String, f64)>,
+    /// Per node (by position): the numbers it noted on this frame.
+    notes: Vec<Metrics>,
 }
 
 /// Runs a checked graph to the end of its source.
@@ -253,6 +301,7 @@ impl<'a> Runner<'a> {
         let total = frames.len();
         let batch = (threads * 4).max(8);
         let mut timings: Vec<Vec<f64>> = vec![Vec::with_capacity(total); self.nodes.len() + 1];
+        let mut notes: Vec<BTreeMap<String, NoteStats>> = vec![BTreeMap::new(); self.nodes.len()];
         let mut start = 0;
         while start < total {
             let end = (start + batch).min(total);
@@ -288,12 +337,13 @@ impl<'a> Runner<'a> {
                 }
             }
             self.tap(&frames, &states)?;
+            fold_notes(&mut notes, &states);
             start = end;
             if let Some(p) = &self.opts.progress {
                 p(end, total);
             }
         }
-        self.finish(total, threads, timings)
+        self.finish(total, threads, timings, notes)
     }
 
     fn load(
@@ -335,6 +385,7 @@ impl<'a> Runner<'a> {
                 slots,
                 truth: f.truth.map(Arc::new),
                 timings: vec![(SOURCE_ID.to_string(), ms)],
+                notes: Vec::with_capacity(self.nodes.len()),
             });
         }
         Ok(states)
@@ -421,6 +472,7 @@ impl<'a> Runner<'a> {
             }
         }
         st.timings.push((cn.id.clone(), ms));
+        st.notes.push(out.notes);
         Ok(ms)
     }
 
@@ -429,6 +481,7 @@ impl<'a> Runner<'a> {
         frames: usize,
         threads: usize,
         timings: Vec<Vec<f64>>,
+        notes: Vec<BTreeMap<String, NoteStats>>,
     ) -> Result<RunSummary, RunError> {
         let spec = &self.graph.spec;
         let mut metrics = BTreeMap::new();
@@ -469,6 +522,14 @@ impl<'a> Runner<'a> {
             threads,
             metrics,
             timings: stats,
+            frame_metrics: self
+                .graph
+                .nodes
+                .iter()
+                .zip(notes)
+                .filter(|(_, n)| !n.is_empty())
+                .map(|(cn, n)| (cn.id.clone(), n))
+                .collect(),
         };
         let json = serde_json::to_value(&summary).unwrap_or(Json::Null);
         for (k, node) in self.nodes.iter().enumerate() {

@@ -361,7 +361,9 @@ impl Node for SplitNode {
             cloud: Arc::clone(c),
             items,
         };
+        let n = objects.items.len() as f64;
         Ok(Outputs::new()
+            .note("objects", n)
             .with("objects", objects)
             .with("rest", c.clone()))
     }
