@@ -8,11 +8,13 @@ use std::time::Instant;
 use clap::{Parser, Subcommand};
 use flow_core::check::{CheckedGraph, check};
 use flow_core::diag::{Loc, Report};
+use flow_core::plugin::FrameInfo;
 use flow_core::plugin::Mode;
 use flow_core::registry::{PluginInfo, Registry};
-use flow_core::runtime::{RunError, RunOptions, RunSummary, run};
+use flow_core::runtime::{RunError, RunOptions, RunSummary, Tap, run};
 use flow_core::spec::{self, GraphSpec, SourceSpec};
 use flow_core::svalue::{Entry, SKind, SValue};
+use flow_core::value::Value;
 
 /// Exit status of a run that failed on a frame.
 const EXIT_FAILED: i32 = 1;
@@ -40,6 +42,25 @@ struct GraphArgs {
     /// Read frames from a file or a folder of frames instead of the graph's source.
     #[arg(long, value_name = "PATH")]
     input: Option<PathBuf>,
+    /// Ground truth folder (`NAME.gt.pcd`, `NAME.gt.json`, mirroring the input's sub-folders).
+    #[arg(long, value_name = "DIR")]
+    truth: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct ExecArgs {
+    /// Write results and `summary.json` into this folder.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// Print count, mean, p50 and p95 time per node.
+    #[arg(long)]
+    profile: bool,
+    /// Write every frame's value of a port to DIR (`--dump crop.cloud DIR`), as PCD.
+    #[arg(long, num_args = 2, value_names = ["NODE.PORT", "DIR"])]
+    dump: Vec<String>,
 }
 
 #[derive(Subcommand)]
@@ -48,15 +69,37 @@ enum Command {
     Run {
         #[command(flatten)]
         graph: GraphArgs,
-        /// Write results and `summary.json` into this folder.
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-        /// Worker threads (default: all cores).
-        #[arg(long, value_name = "N")]
-        threads: Option<usize>,
-        /// Print count, mean, p50 and p95 time per node.
+        #[command(flatten)]
+        exec: ExecArgs,
+    },
+    /// Run a graph on its `train` source (or `--input`): learners fit at the end and save.
+    Train {
+        #[command(flatten)]
+        graph: GraphArgs,
+        #[command(flatten)]
+        exec: ExecArgs,
+    },
+    /// Describe point-cloud files: format, fields, points, layout, bounds, viewpoint.
+    Info {
+        /// PCD, PLY or XYZ files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Machine-readable output.
         #[arg(long)]
-        profile: bool,
+        json: bool,
+    },
+    /// Convert a point-cloud file; the output format follows OUT's extension.
+    Convert {
+        /// Input file (any readable format).
+        input: PathBuf,
+        /// Output file: .pcd, .ply, .xyz, .csv or .txt.
+        output: PathBuf,
+        /// PCD encoding (default binary).
+        #[arg(long, value_enum)]
+        data: Option<crate::files::DataArg>,
+        /// Write PLY as ASCII.
+        #[arg(long)]
+        ascii: bool,
     },
     /// Check a graph without running it: every mistake, with file:line:column.
     Check {
@@ -100,12 +143,15 @@ pub fn main_with(registry: Registry) -> i32 {
         }
     };
     match cli.command {
-        Command::Run {
-            graph,
-            out,
-            threads,
-            profile,
-        } => cmd_run(&registry, &graph, out, threads, profile),
+        Command::Run { graph, exec } => cmd_run(&registry, &graph, exec, Mode::Run),
+        Command::Train { graph, exec } => cmd_run(&registry, &graph, exec, Mode::Train),
+        Command::Info { files, json } => crate::files::cmd_info(&files, json),
+        Command::Convert {
+            input,
+            output,
+            data,
+            ascii,
+        } => crate::files::cmd_convert(&input, &output, data, ascii),
         Command::Check { graph } => match load_checked(&registry, &graph, Mode::Run) {
             Ok(g) => {
                 println!(
@@ -155,7 +201,30 @@ fn load_checked(registry: &Registry, args: &GraphArgs, mode: Mode) -> Result<Che
         }
     }
     if let Some(input) = &args.input {
-        replace_source(&mut spec, input);
+        replace_source(&mut spec, mode, input, args.truth.as_deref());
+    } else if let Some(truth) = &args.truth {
+        let source = if mode == Mode::Train {
+            spec.train.as_ref()
+        } else {
+            Some(&spec.source)
+        };
+        let arg = format!(
+            "{}.truth_dir={}",
+            source_id(mode),
+            absolute(truth).display()
+        );
+        if source.is_some_and(|s| s.plugin == "io.read") {
+            if let Err(d) = spec.set(&arg) {
+                report.push(*d);
+            }
+        } else {
+            let text = flow_core::diag::SourceText::new("<command line>", "--truth");
+            report.push(flow_core::diag::Diagnostic::new(
+                &text,
+                Loc::new(1, 1),
+                "--truth needs --input, or a graph whose source is `io.read`",
+            ));
+        }
     }
     if !report.is_empty() {
         return Err(fail(report));
@@ -163,31 +232,93 @@ fn load_checked(registry: &Registry, args: &GraphArgs, mode: Mode) -> Result<Che
     check(spec, registry, mode).map_err(fail)
 }
 
-/// `--input PATH`: frames come from `io.read` on that path.
-fn replace_source(spec: &mut GraphSpec, input: &Path) {
-    let params = SValue::new(SKind::Map(vec![Entry {
-        key: "path".into(),
-        loc: Loc::default(),
-        value: SValue::new(SKind::Str(input.display().to_string())),
-    }]));
-    spec.source = SourceSpec {
-        plugin: "io.read".into(),
-        plugin_loc: Loc::default(),
-        params,
-        loc: Loc::default(),
-    };
+fn source_id(mode: Mode) -> &'static str {
+    match mode {
+        Mode::Run => flow_core::check::SOURCE_ID,
+        Mode::Train => flow_core::check::TRAIN_ID,
+    }
 }
 
-fn cmd_run(
-    registry: &Registry,
-    args: &GraphArgs,
-    out: Option<PathBuf>,
-    threads: Option<usize>,
-    profile: bool,
-) -> i32 {
-    let graph = match load_checked(registry, args, Mode::Run) {
+/// A path from the command line made absolute, so it does not resolve against the graph's folder.
+fn absolute(p: &Path) -> PathBuf {
+    std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
+}
+
+/// `--input PATH [--truth DIR]`: frames come from `io.read` on that path.
+fn replace_source(spec: &mut GraphSpec, mode: Mode, input: &Path, truth: Option<&Path>) {
+    let entry = |key: &str, p: &Path| Entry {
+        key: key.into(),
+        loc: Loc::default(),
+        value: SValue::new(SKind::Str(absolute(p).display().to_string())),
+    };
+    let mut params = vec![entry("path", input)];
+    if let Some(t) = truth {
+        params.push(entry("truth_dir", t));
+    }
+    let source = SourceSpec {
+        plugin: "io.read".into(),
+        plugin_loc: Loc::default(),
+        params: SValue::new(SKind::Map(params)),
+        loc: Loc::default(),
+    };
+    match mode {
+        Mode::Run => spec.source = source,
+        Mode::Train => spec.train = Some(source),
+    }
+}
+
+/// `--dump NODE.PORT DIR` pairs as runtime taps that write PCD files.
+fn taps(graph: &CheckedGraph, dump: &[String]) -> Result<Vec<Tap>, String> {
+    dump.chunks(2)
+        .map(|pair| {
+            let [label, dir] = pair else {
+                return Err("--dump takes NODE.PORT DIR".to_string());
+            };
+            let slot = graph
+                .slot_of(label)
+                .map_err(|e| format!("--dump {label}: {e}"))?;
+            let dir = PathBuf::from(dir);
+            let sink = move |info: &FrameInfo, v: &Value| -> Result<(), String> {
+                let folder = dir.join(&info.sequence);
+                std::fs::create_dir_all(&folder)
+                    .map_err(|e| format!("cannot create {}: {e}", folder.display()))?;
+                let path = folder.join(format!("{}.pcd", info.name));
+                let cloud = match v {
+                    Value::Cloud(c) => c.as_ref().clone(),
+                    Value::Objects(o) => flow_plugins::io::results::labeled_cloud(o),
+                    other => {
+                        return Err(format!("cannot write {:?} as a cloud", other.port_type()));
+                    }
+                };
+                flow_plugins::io::pcd::write_pcd(&path, &cloud, flow_plugins::io::PcdData::Binary)
+                    .map_err(|e| e.to_string())
+            };
+            Ok(Tap {
+                label: label.clone(),
+                slot,
+                sink: Arc::new(sink),
+            })
+        })
+        .collect()
+}
+
+fn cmd_run(registry: &Registry, args: &GraphArgs, exec: ExecArgs, mode: Mode) -> i32 {
+    let ExecArgs {
+        out,
+        threads,
+        profile,
+        dump,
+    } = exec;
+    let graph = match load_checked(registry, args, mode) {
         Ok(g) => g,
         Err(code) => return code,
+    };
+    let taps = match taps(&graph, &dump) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return EXIT_INVALID;
+        }
     };
     let threads =
         threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -206,6 +337,7 @@ fn cmd_run(
         threads,
         out_dir: out.clone(),
         progress,
+        taps,
     };
     let t = Instant::now();
     let result = run(&graph, registry, &opts);

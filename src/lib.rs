@@ -8,6 +8,7 @@
 //! ```
 
 mod cli;
+mod files;
 
 pub use cli::main_with;
 pub use flow_core::registry::Registry;

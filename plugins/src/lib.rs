@@ -8,4 +8,5 @@ pub mod io;
 /// Registers every built-in plugin.
 pub fn register(registry: &mut Registry) {
     filter::register(registry);
+    io::register(registry);
 }

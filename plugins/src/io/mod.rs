@@ -1,1 +1,119 @@
-//! Point-cloud file formats and the result writer.
+//! Point-cloud file formats: PCD ([`pcd`]), PLY ([`ply`]) and text columns ([`xyz`]).
+//!
+//! [`read_cloud`] detects the format from the file's content, never its extension;
+//! [`write_cloud`] picks it from the extension. Readers never panic and never allocate
+//! more than a small multiple of the file's size, whatever its header claims; every
+//! error names the file, the line or byte offset, and what was expected.
+
+mod atomic;
+mod attrs;
+mod buffer;
+mod error;
+mod lzf;
+pub mod pcd;
+pub mod ply;
+pub mod read;
+pub mod results;
+mod scalar;
+pub mod write;
+pub mod xyz;
+
+pub use error::{At, IoError};
+pub use pcd::PcdData;
+
+use flow_core::cloud::PointCloud;
+use std::path::Path;
+
+/// The formats [`read_cloud`] recognises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    /// PCL's PCD.
+    Pcd,
+    /// Stanford PLY.
+    Ply,
+    /// Text columns (`.xyz`, `.csv`, `.txt`).
+    Xyz,
+}
+
+/// Options of [`write_cloud`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WriteOptions {
+    /// Encoding of `.pcd` output (binary by default).
+    pub pcd: PcdData,
+    /// Write `.ply` output as ASCII instead of binary little endian.
+    pub ply_ascii: bool,
+}
+
+/// Detects the format of file content: a PCD header (`# .PCD`, or a first keyword
+/// `VERSION`/`FIELDS`/`COLUMNS`), the `ply` magic line, else text columns.
+pub fn sniff(bytes: &[u8]) -> Format {
+    if bytes.starts_with(b"ply\n") || bytes.starts_with(b"ply\r\n") {
+        return Format::Ply;
+    }
+    for line in bytes.split(|&b| b == b'\n').take(64) {
+        let line = line.trim_ascii();
+        if line.is_empty() {
+            continue;
+        }
+        if line.starts_with(b"# .PCD") {
+            return Format::Pcd;
+        }
+        if line.starts_with(b"#") {
+            continue;
+        }
+        let key = line
+            .split(|b| b.is_ascii_whitespace())
+            .next()
+            .unwrap_or(b"");
+        return match key {
+            b"VERSION" | b"FIELDS" | b"COLUMNS" => Format::Pcd,
+            _ => Format::Xyz,
+        };
+    }
+    Format::Xyz
+}
+
+/// Reads a point cloud from a PCD, PLY or text file, detecting the format from its
+/// content.
+pub fn read_cloud(path: &Path) -> Result<PointCloud, IoError> {
+    buffer::with_file(path, |bytes| {
+        parse_cloud(bytes, &path.display().to_string())
+    })
+}
+
+/// Parses a point cloud of any supported format; `name` is used in error messages.
+pub fn parse_cloud(bytes: &[u8], name: &str) -> Result<PointCloud, IoError> {
+    if bytes.is_empty() {
+        return Err(IoError::malformed(name, At::File, "empty file"));
+    }
+    match sniff(bytes) {
+        Format::Pcd => pcd::parse_pcd(bytes, name),
+        Format::Ply => ply::parse_ply(bytes, name),
+        Format::Xyz => xyz::parse_xyz(bytes, name),
+    }
+}
+
+/// Writes `cloud` atomically in the format of the path's extension: `.pcd`, `.ply`,
+/// or `.xyz`/`.txt` (space-separated) / `.csv` (comma-separated).
+pub fn write_cloud(path: &Path, cloud: &PointCloud, options: WriteOptions) -> Result<(), IoError> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    match ext.as_str() {
+        "pcd" => pcd::write_pcd(path, cloud, options.pcd),
+        "ply" => ply::write_ply(path, cloud, options.ply_ascii),
+        "xyz" | "txt" | "csv" => xyz::write_xyz(path, cloud),
+        _ => Err(IoError::unsupported(
+            &path.display().to_string(),
+            format!("unknown output extension `.{ext}`: expected .pcd, .ply, .xyz, .csv or .txt"),
+        )),
+    }
+}
+
+/// Registers the io family: `io.read` (source), `io.results`, `io.write`.
+pub fn register(r: &mut flow_core::registry::Registry) {
+    r.add_source(read::Read);
+    r.add(results::Results);
+    r.add(write::Write);
+}
