@@ -114,6 +114,17 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Time an operation in-process and print JSON lines (to compare with peer tools).
+    Bench {
+        /// What to time.
+        #[arg(value_enum)]
+        op: crate::bench::BenchOp,
+        /// The input file.
+        file: PathBuf,
+        /// Timed repetitions after one warm-up.
+        #[arg(long, default_value_t = 7)]
+        reps: usize,
+    },
     /// Print a graph as Graphviz DOT or Mermaid.
     Graph {
         #[command(flatten)]
@@ -146,6 +157,7 @@ pub fn main_with(registry: Registry) -> i32 {
         Command::Run { graph, exec } => cmd_run(&registry, &graph, exec, Mode::Run),
         Command::Train { graph, exec } => cmd_run(&registry, &graph, exec, Mode::Train),
         Command::Info { files, json } => crate::files::cmd_info(&files, json),
+        Command::Bench { op, file, reps } => crate::bench::cmd_bench(op, &file, reps),
         Command::Convert {
             input,
             output,

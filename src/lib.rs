@@ -7,6 +7,7 @@
 //! std::process::exit(flow::main_with(registry));
 //! ```
 
+mod bench;
 mod cli;
 mod files;
 
