@@ -2,11 +2,16 @@
 
 use flow_core::registry::Registry;
 
+pub mod cluster;
 pub mod filter;
+pub mod geom;
 pub mod io;
+pub mod segment;
 
 /// Registers every built-in plugin.
 pub fn register(registry: &mut Registry) {
     filter::register(registry);
     io::register(registry);
+    segment::register(registry);
+    cluster::register(registry);
 }

@@ -1,10 +1,17 @@
-//! Filters: drop invalid points, crop to a box.
+//! Filters: drop invalid points, crop to a box, voxel-grid downsampling, outlier removal.
 
 mod finite;
+mod outlier;
 mod passthrough;
+mod voxel_grid;
 
 pub use finite::{Finite, keep_finite};
+pub use outlier::{
+    RadiusOutlier, RadiusOutlierParams, StatisticalOutlier, StatisticalOutlierParams,
+    radius_outlier, statistical_outlier,
+};
 pub use passthrough::{Passthrough, crop};
+pub use voxel_grid::{VoxelGrid, VoxelGridParams, voxel_grid};
 
 use flow_core::registry::Registry;
 
@@ -12,4 +19,7 @@ use flow_core::registry::Registry;
 pub fn register(r: &mut Registry) {
     r.add(Finite);
     r.add(Passthrough);
+    r.add(VoxelGrid);
+    r.add(StatisticalOutlier);
+    r.add(RadiusOutlier);
 }

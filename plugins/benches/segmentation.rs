@@ -1,0 +1,80 @@
+//! Voxel grid, RANSAC plane, DBSCAN and Euclidean clustering on the shared bin scene, as
+//! peer-bench times PCL and Open3D (its README lists the matching peer commands).
+//!
+//! The 1 M-point cloud is peer-bench's `bin_scene_1m.pcd` (`FLOW_BENCH_1M`, default
+//! `/tmp/peer-bench/data/bin_scene_1m.pcd`); without it, `bin_scene.pcd` is replicated 25×
+//! with sub-millimetre jitter to about the same size. The benchmarks are skipped when the
+//! shared scenes are absent.
+
+use std::hint::black_box;
+use std::path::Path;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use flow_core::cloud::PointCloud;
+use flow_plugins::cluster::{Border, dbscan, euclidean_clusters};
+use flow_plugins::filter::voxel_grid;
+use flow_plugins::segment::{RansacConfig, ransac_plane};
+
+const SHARED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/reference");
+
+fn load(path: &Path) -> Option<PointCloud> {
+    path.exists()
+        .then(|| flow_plugins::io::read_cloud(path).expect("readable PCD"))
+}
+
+fn million(scene: &PointCloud) -> PointCloud {
+    let path = std::env::var("FLOW_BENCH_1M")
+        .unwrap_or_else(|_| "/tmp/peer-bench/data/bin_scene_1m.pcd".into());
+    if let Some(c) = load(Path::new(&path)) {
+        return c;
+    }
+    eprintln!("{path} not found: replicating bin_scene.pcd 25x instead");
+    let mut pts = Vec::with_capacity(scene.len() * 25);
+    for k in 0..25u32 {
+        let j = [(k % 5) as f32 * 2e-4, (k / 5) as f32 * 2e-4, 0.0];
+        pts.extend(
+            scene
+                .points
+                .iter()
+                .map(|p| [p[0] + j[0], p[1] + j[1], p[2] + j[2]]),
+        );
+    }
+    PointCloud::from_points(pts)
+}
+
+fn bench(c: &mut Criterion) {
+    let (Some(scene), Some(nofloor)) = (
+        load(&Path::new(SHARED).join("bin_scene.pcd")),
+        load(&Path::new(SHARED).join("bin_scene_nofloor.pcd")),
+    ) else {
+        eprintln!("skipped: shared scenes not found under {SHARED}");
+        return;
+    };
+    let big = million(&scene);
+    let mut g = c.benchmark_group("segmentation");
+    g.sample_size(20);
+    g.bench_function(format!("voxel_grid_5mm_{}pts", big.len()), |b| {
+        b.iter(|| voxel_grid(black_box(&big), 0.005, 0, true).expect("voxels"))
+    });
+    let cfg = RansacConfig {
+        threshold: 0.005,
+        max_iterations: 1000,
+        probability: 1.0,
+        axis: None,
+        refine: true,
+        seed: 12345,
+    };
+    g.bench_function("ransac_plane_5mm_1000it_bin_scene", |b| {
+        b.iter(|| ransac_plane(black_box(&scene), &cfg))
+    });
+    g.bench_function("dbscan_8mm_40_bin_scene_nofloor", |b| {
+        b.iter(|| dbscan(black_box(&nofloor.points), 0.008, 40, Border::First))
+    });
+    g.bench_function("euclidean_5mm_bin_scene_nofloor", |b| {
+        b.iter(|| euclidean_clusters(black_box(&nofloor.points), 0.005, 50, 10_000_000))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

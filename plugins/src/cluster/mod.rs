@@ -1,0 +1,116 @@
+//! Clustering: DBSCAN (Open3D semantics) and Euclidean cluster extraction (PCL semantics).
+//! Both take a cloud and output `objects`; each frame notes `clusters`, `unclustered`,
+//! `largest` and `smallest` (cluster sizes) in the run summary's frame metrics.
+
+mod dbscan;
+mod euclidean;
+
+pub use dbscan::{Border, Dbscan, DbscanParams, dbscan};
+pub use euclidean::{Euclidean, EuclideanParams, euclidean_clusters};
+
+use std::sync::Arc;
+
+use flow_core::prelude::*;
+
+/// Registers the cluster family.
+pub fn register(r: &mut Registry) {
+    r.add(Dbscan);
+    r.add(Euclidean);
+}
+
+/// The `objects` output of a clusterer: one object per cluster, in the given order.
+fn to_objects(cloud: &Arc<PointCloud>, clusters: Vec<Vec<usize>>) -> Objects {
+    let items = clusters
+        .into_iter()
+        .map(|idx| Object::from_indices(cloud, idx))
+        .collect();
+    Objects {
+        cloud: Arc::clone(cloud),
+        items,
+    }
+}
+
+/// The node's outputs: the objects, and per-frame notes on the clusters found.
+fn outputs(cloud: &Arc<PointCloud>, clusters: Vec<Vec<usize>>) -> Outputs {
+    let sizes: Vec<usize> = clusters.iter().map(Vec::len).collect();
+    let clustered: usize = sizes.iter().sum();
+    let valid = cloud.valid_count();
+    Outputs::new()
+        .note("clusters", sizes.len() as f64)
+        .note("unclustered", valid.saturating_sub(clustered) as f64)
+        .note("largest", sizes.iter().copied().max().unwrap_or(0) as f64)
+        .note("smallest", sizes.iter().copied().min().unwrap_or(0) as f64)
+        .with("objects", to_objects(cloud, clusters))
+}
+
+/// The ports every clusterer shares.
+fn ports() -> (Vec<PortSpec>, Vec<PortSpec>) {
+    (
+        vec![PortSpec::new("cloud", PortType::Cloud, "cloud to cluster")],
+        vec![PortSpec::new(
+            "objects",
+            PortType::Objects,
+            "one object per cluster; unclustered points belong to none (id -1)",
+        )],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nodes_output_objects_of_the_input_cloud_and_note_counts() {
+        let mut pts: Vec<[f32; 3]> = (0..10).map(|i| [i as f32 * 0.01, 0.0, 0.0]).collect();
+        pts.extend((0..4).map(|i| [1.0 + i as f32 * 0.01, 0.0, 0.0]));
+        pts.push([f32::NAN; 3]);
+        let cloud = Arc::new(PointCloud::from_points(pts));
+        let ctx = BuildContext {
+            node_id: "objects",
+            graph_name: "g",
+            graph_dir: std::path::Path::new("."),
+            classes: &[],
+            seed: 1,
+            mode: Mode::Run,
+            out_dir: None,
+        };
+        let frame = FrameContext {
+            node_id: "objects",
+            index: 0,
+            name: "f",
+            sequence: "",
+            path: None,
+            seed: 3,
+            truth: None,
+            classes: &[],
+            out_dir: None,
+            timings_ms: &[],
+        };
+        let db = Dbscan.build(
+            serde_json::from_value(serde_json::json!({"eps_m": 0.015, "min_points": 3})).unwrap(),
+            &ctx,
+        );
+        let eu = Euclidean.build(
+            serde_json::from_value(serde_json::json!({"tolerance_m": 0.015, "min_size": 5}))
+                .unwrap(),
+            &ctx,
+        );
+        let v = Value::Cloud(Arc::clone(&cloud));
+        for (node, clusters) in [(db, 2.0), (eu, 1.0)] {
+            let Ok(BuiltNode::Stateless(node)) = node else {
+                panic!("stateless node expected")
+            };
+            let out = node
+                .process(&frame, &Inputs::new(vec![("cloud", Some(&v))]))
+                .unwrap();
+            let Some(Value::Objects(o)) = out.get("objects") else {
+                panic!("objects expected")
+            };
+            assert!(Arc::ptr_eq(&o.cloud, &cloud));
+            assert_eq!(o.items[0].indices, (0..10).collect::<Vec<_>>());
+            assert_eq!(o.items[0].cloud.len(), 10);
+            assert_eq!(out.notes()["clusters"], serde_json::json!(clusters));
+            assert_eq!(out.notes()["largest"], serde_json::json!(10.0));
+        }
+    }
+}

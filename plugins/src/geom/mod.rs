@@ -1,0 +1,455 @@
+//! Shared geometry for every plugin family: the one spatial index (a k-d tree) and
+//! covariance / PCA helpers. Families use this module and never keep a private copy.
+
+use std::num::NonZero;
+
+use kiddo::SquaredEuclidean;
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+
+/// Points per k-d tree leaf.
+const BUCKET: usize = 32;
+
+/// A k-d tree over the finite points of a cloud, answering radius and k-nearest queries
+/// with indices into the original cloud.
+///
+/// Wraps kiddo's `ImmutableKdTree` (the mutable tree panics when more than 32 points share a
+/// coordinate). Non-finite points are left out. Coordinates are stored as `f64`, so distances
+/// are compared as Open3D compares them (positions read as `f32`, measured in `f64`).
+pub struct SpatialIndex {
+    tree: Option<ImmutableKdTree<f64, u64, 3, BUCKET>>,
+    indices: Vec<usize>,
+    grid: Option<Grid>,
+}
+
+/// A dense uniform grid that answers radius queries up to its cell size by scanning the
+/// 3 × 3 × 3 surrounding cells (faster than the tree for a fixed radius).
+struct Grid {
+    /// Largest radius served.
+    radius: f64,
+    inv: f64,
+    origin: [i64; 3],
+    dims: [usize; 3],
+    /// Start of each cell in `pts`, plus the end (cell key `x + y·dx + z·dx·dy`).
+    starts: Vec<u32>,
+    /// Points sorted by cell.
+    pts: Vec<[f64; 3]>,
+    /// Cloud index of each sorted point.
+    ids: Vec<usize>,
+}
+
+impl Grid {
+    /// A grid for radii up to `radius`; `None` when the grid would be too sparse to pay.
+    fn new(points: &[[f32; 3]], indices: &[usize], radius: f64) -> Option<Grid> {
+        if indices.is_empty()
+            || !(radius.is_finite() && radius > 0.0)
+            || indices.len() > u32::MAX as usize
+        {
+            return None;
+        }
+        // A hair larger, so rounding in `p / cell` never hides a neighbour one cell away.
+        let cell = radius * (1.0 + 1e-9);
+        let inv = 1.0 / cell;
+        let c = |p: &[f32; 3], a: usize| (p[a] as f64 * inv).floor();
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for &i in indices {
+            for a in 0..3 {
+                let v = c(&points[i], a);
+                lo[a] = lo[a].min(v);
+                hi[a] = hi[a].max(v);
+            }
+        }
+        let limit = (4 * indices.len()).max(1 << 16) as f64;
+        let span: Vec<f64> = (0..3).map(|a| hi[a] - lo[a] + 1.0).collect();
+        if !(span.iter().all(|s| s.is_finite()) && span[0] * span[1] * span[2] <= limit) {
+            return None;
+        }
+        let dims = [span[0] as usize, span[1] as usize, span[2] as usize];
+        let origin = lo.map(|v| v as i64);
+        let key = |p: &[f32; 3]| {
+            let x = (c(p, 0) as i64 - origin[0]) as usize;
+            let y = (c(p, 1) as i64 - origin[1]) as usize;
+            let z = (c(p, 2) as i64 - origin[2]) as usize;
+            x + dims[0] * (y + dims[1] * z)
+        };
+        let cells = dims[0] * dims[1] * dims[2];
+        let mut starts = vec![0u32; cells + 1];
+        let keys: Vec<usize> = indices.iter().map(|&i| key(&points[i])).collect();
+        for &k in &keys {
+            starts[k + 1] += 1;
+        }
+        for k in 0..cells {
+            starts[k + 1] += starts[k];
+        }
+        let mut fill = starts.clone();
+        let mut pts = vec![[0.0; 3]; indices.len()];
+        let mut ids = vec![0; indices.len()];
+        for (&i, &k) in indices.iter().zip(&keys) {
+            let s = fill[k] as usize;
+            fill[k] += 1;
+            pts[s] = to_f64(&points[i]);
+            ids[s] = i;
+        }
+        Some(Grid {
+            radius,
+            inv,
+            origin,
+            dims,
+            starts,
+            pts,
+            ids,
+        })
+    }
+
+    /// Calls `f` with the cloud index of every point strictly closer than `radius`, until
+    /// `f` returns false.
+    #[inline]
+    fn for_each_within(&self, q: &[f64; 3], radius: f64, mut f: impl FnMut(usize) -> bool) {
+        let r2 = radius * radius;
+        let cell = |a: usize| (q[a] * self.inv).floor() as i64 - self.origin[a];
+        let (cx, cy, cz) = (cell(0), cell(1), cell(2));
+        let d = [
+            self.dims[0] as i64,
+            self.dims[1] as i64,
+            self.dims[2] as i64,
+        ];
+        let (x0, x1) = ((cx - 1).max(0), (cx + 1).min(d[0] - 1));
+        if x0 > x1 {
+            return;
+        }
+        for z in (cz - 1).max(0)..=(cz + 1).min(d[2] - 1) {
+            for y in (cy - 1).max(0)..=(cy + 1).min(d[1] - 1) {
+                let row = (y + d[1] * z) * d[0];
+                let s = self.starts[(row + x0) as usize] as usize;
+                let e = self.starts[(row + x1) as usize + 1] as usize;
+                for (p, &id) in self.pts[s..e].iter().zip(&self.ids[s..e]) {
+                    let dx = p[0] - q[0];
+                    let dy = p[1] - q[1];
+                    let dz = p[2] - q[2];
+                    if dx * dx + dy * dy + dz * dz < r2 && !f(id) {
+                        return;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One neighbour found by a query.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Neighbour {
+    /// Index of the point in the cloud the index was built from.
+    pub index: usize,
+    /// Euclidean distance to the query, metres.
+    pub distance: f64,
+}
+
+impl SpatialIndex {
+    /// Builds the index over the finite points of `points`.
+    pub fn new(points: &[[f32; 3]]) -> SpatialIndex {
+        let indices: Vec<usize> = (0..points.len())
+            .filter(|&i| flow_core::cloud::is_finite(&points[i]))
+            .collect();
+        Self::build(points, indices)
+    }
+
+    /// Builds the index over the points of `points` at `subset` (non-finite ones left out).
+    pub fn from_subset(points: &[[f32; 3]], subset: &[usize]) -> SpatialIndex {
+        let indices: Vec<usize> = subset
+            .iter()
+            .copied()
+            .filter(|&i| points.get(i).is_some_and(flow_core::cloud::is_finite))
+            .collect();
+        Self::build(points, indices)
+    }
+
+    fn build(points: &[[f32; 3]], indices: Vec<usize>) -> SpatialIndex {
+        if indices.is_empty() {
+            return SpatialIndex {
+                tree: None,
+                indices,
+                grid: None,
+            };
+        }
+        // kiddo's items are positions in `indices`; `u64` holds any cloud size.
+        let pts: Vec<[f64; 3]> = indices.iter().map(|&i| to_f64(&points[i])).collect();
+        let tree = ImmutableKdTree::<f64, u64, 3, BUCKET>::new_from_slice(&pts);
+        SpatialIndex {
+            tree: Some(tree),
+            indices,
+            grid: None,
+        }
+    }
+
+    /// Builds the index over the finite points of `points`, tuned for radius queries of
+    /// at most `radius` (a uniform grid beside the tree where the cloud is dense enough;
+    /// results are the same, only faster).
+    pub fn for_radius(points: &[[f32; 3]], radius: f64) -> SpatialIndex {
+        let mut s = Self::new(points);
+        s.grid = Grid::new(points, &s.indices, radius);
+        s
+    }
+
+    /// Number of indexed (finite) points.
+    pub fn len(&self) -> usize {
+        self.indices.len()
+    }
+
+    /// True when no point is indexed.
+    pub fn is_empty(&self) -> bool {
+        self.indices.is_empty()
+    }
+
+    /// The cloud indices of the indexed points, ascending.
+    pub fn indices(&self) -> &[usize] {
+        &self.indices
+    }
+
+    /// Appends to `out` (after clearing it) the cloud indices of the points strictly closer
+    /// than `radius` to `query`, the query point itself included, in no particular order.
+    ///
+    /// Strict, as FLANN (PCL) and nanoflann (Open3D) compare.
+    pub fn within(&self, query: &[f32; 3], radius: f64, out: &mut Vec<usize>) {
+        out.clear();
+        let q = to_f64(query);
+        if let Some(g) = self.grid.as_ref().filter(|g| radius <= g.radius) {
+            g.for_each_within(&q, radius, |i| {
+                out.push(i);
+                true
+            });
+            return;
+        }
+        let Some(tree) = &self.tree else { return };
+        let found = tree.within_unsorted_exclusive::<SquaredEuclidean>(&q, radius * radius, false);
+        out.extend(found.iter().map(|n| self.indices[n.item as usize]));
+    }
+
+    /// The number of points strictly closer than `radius` to `query` (itself included).
+    pub fn count_within(&self, query: &[f32; 3], radius: f64) -> usize {
+        let q = to_f64(query);
+        if let Some(g) = self.grid.as_ref().filter(|g| radius <= g.radius) {
+            let mut n = 0;
+            g.for_each_within(&q, radius, |_| {
+                n += 1;
+                true
+            });
+            return n;
+        }
+        let Some(tree) = &self.tree else { return 0 };
+        tree.within_unsorted_exclusive::<SquaredEuclidean>(&q, radius * radius, false)
+            .len()
+    }
+
+    /// True when at least `k` points (the query itself included, when indexed) are strictly
+    /// closer than `radius` to `query`; stops counting at `k`.
+    pub fn has_within(&self, query: &[f32; 3], radius: f64, k: usize) -> bool {
+        if k == 0 {
+            return true;
+        }
+        let q = to_f64(query);
+        if let Some(g) = self.grid.as_ref().filter(|g| radius <= g.radius) {
+            let mut n = 0;
+            g.for_each_within(&q, radius, |_| {
+                n += 1;
+                n < k
+            });
+            return n >= k;
+        }
+        self.count_within(query, radius) >= k
+    }
+
+    /// The `k` nearest points to `query`, nearest first (the query point itself, when
+    /// indexed, comes first at distance 0). Fewer when fewer points are indexed.
+    pub fn nearest(&self, query: &[f32; 3], k: usize, out: &mut Vec<Neighbour>) {
+        out.clear();
+        let (Some(tree), Some(k)) = (&self.tree, NonZero::new(k)) else {
+            return;
+        };
+        let q = to_f64(query);
+        out.extend(
+            tree.nearest_n::<SquaredEuclidean>(&q, k)
+                .iter()
+                .map(|n| Neighbour {
+                    index: self.indices[n.item as usize],
+                    distance: n.distance.sqrt(),
+                }),
+        );
+    }
+}
+
+/// A point as `f64`.
+#[inline]
+pub fn to_f64(p: &[f32; 3]) -> [f64; 3] {
+    [p[0] as f64, p[1] as f64, p[2] as f64]
+}
+
+/// Centroid and covariance (divided by n) of the points at `indices`, in `f64`.
+/// `None` when `indices` is empty.
+pub fn mean_and_covariance(
+    points: &[[f32; 3]],
+    indices: &[usize],
+) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+    if indices.is_empty() {
+        return None;
+    }
+    let n = indices.len() as f64;
+    let mut c = Vector3::zeros();
+    for &i in indices {
+        c += Vector3::from(to_f64(&points[i]));
+    }
+    c /= n;
+    // Two passes (centre first) to keep precision for clouds far from the origin.
+    let mut cov = Matrix3::zeros();
+    for &i in indices {
+        let d = Vector3::from(to_f64(&points[i])) - c;
+        cov += d * d.transpose();
+    }
+    Some((c, cov / n))
+}
+
+/// Eigen decomposition of a symmetric 3×3 matrix: eigenvalues ascending with their unit
+/// eigenvectors as columns. Each eigenvector's sign is fixed so that its component of
+/// largest magnitude is positive (a deterministic choice, since the sign is arbitrary).
+pub fn sorted_eigen(m: &Matrix3<f64>) -> ([f64; 3], Matrix3<f64>) {
+    let e = SymmetricEigen::new(*m);
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
+    let mut vectors = Matrix3::zeros();
+    let mut values = [0.0; 3];
+    for (col, &k) in order.iter().enumerate() {
+        let mut v: Vector3<f64> = e.eigenvectors.column(k).into_owned();
+        let big = (0..3)
+            .max_by(|&a, &b| v[a].abs().total_cmp(&v[b].abs()))
+            .unwrap_or(0);
+        if v[big] < 0.0 {
+            v = -v;
+        }
+        vectors.set_column(col, &v);
+        values[col] = e.eigenvalues[k];
+    }
+    (values, vectors)
+}
+
+/// The least-squares plane `(a, b, c, d)` (unit normal, `n·p + d = 0`) of the points at
+/// `indices`: the normal is the eigenvector of the smallest covariance eigenvalue.
+/// `None` with fewer than 3 points or a non-finite result.
+pub fn fit_plane(points: &[[f32; 3]], indices: &[usize]) -> Option<[f64; 4]> {
+    if indices.len() < 3 {
+        return None;
+    }
+    let (c, cov) = mean_and_covariance(points, indices)?;
+    let (_, vecs) = sorted_eigen(&cov);
+    let n: Vector3<f64> = vecs.column(0).into_owned();
+    let d = -n.dot(&c);
+    let plane = [n[0], n[1], n[2], d];
+    plane.iter().all(|v| v.is_finite()).then_some(plane)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(n: usize, step: f32) -> Vec<[f32; 3]> {
+        let mut v = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                v.push([i as f32 * step, j as f32 * step, 0.0]);
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn radius_query_is_strict_and_maps_back_to_cloud_indices() {
+        let mut pts = vec![[f32::NAN; 3]];
+        pts.extend(grid(5, 1.0));
+        let idx = SpatialIndex::new(&pts);
+        assert_eq!(idx.len(), 25);
+        let mut out = Vec::new();
+        // Point 1 is (0,0,0); at radius 1 (strict) only itself.
+        idx.within(&[0.0, 0.0, 0.0], 1.0, &mut out);
+        assert_eq!(out, vec![1]);
+        idx.within(&[0.0, 0.0, 0.0], 1.0001, &mut out);
+        out.sort();
+        assert_eq!(out, vec![1, 2, 6]);
+        assert_eq!(idx.count_within(&[2.0, 2.0, 0.0], 1.5), 9);
+    }
+
+    #[test]
+    fn knn_is_sorted_and_includes_the_query() {
+        let pts = grid(4, 0.5);
+        let idx = SpatialIndex::new(&pts);
+        let mut out = Vec::new();
+        idx.nearest(&pts[5], 3, &mut out);
+        assert_eq!(out[0].index, 5);
+        assert_eq!(out[0].distance, 0.0);
+        assert!(out.windows(2).all(|w| w[0].distance <= w[1].distance));
+        idx.nearest(&pts[5], 100, &mut out);
+        assert_eq!(out.len(), 16);
+    }
+
+    #[test]
+    fn empty_nan_and_identical_points_do_not_panic() {
+        let mut out = Vec::new();
+        let e = SpatialIndex::new(&[]);
+        assert!(e.is_empty());
+        e.within(&[0.0; 3], 1.0, &mut out);
+        assert!(out.is_empty());
+        let nan = SpatialIndex::new(&[[f32::NAN; 3]; 10]);
+        assert!(nan.is_empty());
+        let mut nn = Vec::new();
+        nan.nearest(&[0.0; 3], 3, &mut nn);
+        assert!(nn.is_empty());
+        // More than 32 equal coordinates: kiddo's mutable tree would panic here.
+        let same = SpatialIndex::new(&[[1.0, 2.0, 3.0]; 1000]);
+        assert_eq!(same.count_within(&[1.0, 2.0, 3.0], 0.1), 1000);
+        same.nearest(&[1.0, 2.0, 3.0], 5, &mut nn);
+        assert_eq!(nn.len(), 5);
+    }
+
+    #[test]
+    fn plane_fit_recovers_a_tilted_plane() {
+        let pts: Vec<[f32; 3]> = grid(10, 0.1)
+            .into_iter()
+            .map(|[x, y, _]| [x, y, 0.5 * x + 0.2])
+            .collect();
+        let all: Vec<usize> = (0..pts.len()).collect();
+        let [a, b, c, d] = fit_plane(&pts, &all).unwrap();
+        let s = (1.0f64 + 0.25).sqrt();
+        assert!((a + 0.5 / s).abs() < 1e-5 && b.abs() < 1e-5 && (c - 1.0 / s).abs() < 1e-5);
+        assert!((d + 0.2 / s).abs() < 1e-5);
+        assert!(fit_plane(&pts, &all[..2]).is_none());
+    }
+
+    #[test]
+    fn the_radius_grid_answers_as_the_tree() {
+        let pts: Vec<[f32; 3]> = (0..3000)
+            .map(|i| {
+                let t = i as f32 * 0.61;
+                [t.sin() * 0.1, (t * 1.7).cos() * 0.1, (t * 0.3).sin() * 0.05]
+            })
+            .collect();
+        let tree = SpatialIndex::new(&pts);
+        let grid = SpatialIndex::for_radius(&pts, 0.02);
+        assert!(grid.grid.is_some());
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for (i, p) in pts.iter().enumerate().step_by(7) {
+            for r in [0.005, 0.02] {
+                tree.within(p, r, &mut a);
+                grid.within(p, r, &mut b);
+                a.sort();
+                b.sort();
+                assert_eq!(a, b, "point {i} radius {r}");
+                assert_eq!(grid.count_within(p, r), a.len());
+                assert!(grid.has_within(p, r, a.len()) && !grid.has_within(p, r, a.len() + 1));
+            }
+        }
+        // A sparse extent falls back to the tree.
+        assert!(
+            SpatialIndex::for_radius(&[[0.0; 3], [1e4; 3]], 0.01)
+                .grid
+                .is_none()
+        );
+    }
+}
