@@ -1,6 +1,9 @@
-# Bin picking with a time-of-flight camera 42 cm above a bin of pipe fittings.
-# Stages so far: invalid returns dropped, crop to the bin's inside. Floor removal,
-# clustering, descriptors, classification, boxes and scoring join as their plugins land.
+# Bin picking with a time-of-flight camera 42 cm above a bin of pipe fittings
+# (224 × 171 pixels, organized clouds in metres, camera frame: x right, y down, z forward).
+# Stages so far: invalid returns dropped, crop to the bin's inside, the floor removed by an
+# axis-constrained RANSAC plane, the parts split by DBSCAN (eps 8 mm, min 40: the study's
+# best setting for piled parts), results written per frame. Descriptors, classification,
+# boxes and scoring join as their plugins land.
 flow: 1
 name: binpick
 seed: 7
@@ -11,5 +14,8 @@ source:
     path: ../../shared/data/sample/binpick
     truth_dir: ../../shared/data/sample/binpick_gt
 nodes:
-  - {id: finite, plugin: filter.finite}
-  - {id: crop,   plugin: filter.passthrough, params: {x: [-0.14, 0.155], y: [-0.098, 0.098]}}
+  - {id: finite,  plugin: filter.finite}
+  - {id: crop,    plugin: filter.passthrough, params: {x: [-0.14, 0.155], y: [-0.098, 0.098]}}
+  - {id: floor,   plugin: segment.ransac_plane, params: {threshold_m: 0.004, axis: [0, 0, 1], max_angle_deg: 10}}
+  - {id: objects, plugin: cluster.dbscan, in: floor.rest, params: {eps_m: 0.008, min_points: 40}}
+  - {id: out,     plugin: io.results, params: {dir: out/binpick}}

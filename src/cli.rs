@@ -389,6 +389,15 @@ fn progress_bar() -> Option<indicatif::ProgressBar> {
     Some(b)
 }
 
+/// A number for a table: whole numbers without decimals, others to four.
+fn num(x: f64) -> String {
+    if x.fract() == 0.0 && x.abs() < 1e15 {
+        format!("{x:.0}")
+    } else {
+        format!("{x:.4}")
+    }
+}
+
 fn print_summary(s: &RunSummary, secs: f64, profile: bool) {
     println!(
         "{} frames in {:.2} s ({} threads)",
@@ -396,6 +405,13 @@ fn print_summary(s: &RunSummary, secs: f64, profile: bool) {
     );
     for (node, m) in &s.metrics {
         println!("{node}: {}", serde_json::to_string(m).unwrap_or_default());
+    }
+    for (node, notes) in &s.frame_metrics {
+        let parts: Vec<String> = notes
+            .iter()
+            .map(|(k, n)| format!("{k} {} ({}–{})", num(n.mean), num(n.min), num(n.max)))
+            .collect();
+        println!("{node} per frame, mean (min–max): {}", parts.join(", "));
     }
     if profile {
         println!(
@@ -468,13 +484,13 @@ fn cmd_plugins(registry: &Registry, name: Option<&str>, json: bool) -> i32 {
             if let Some(u) = &f.unit {
                 extra.push(format!("unit {u}"));
             }
-            println!(
-                "  param {}: {} [{}] — {}",
-                f.name,
-                f.ty,
-                extra.join(", "),
-                f.doc
-            );
+            let doc = f.doc.split_whitespace().collect::<Vec<_>>().join(" ");
+            let extra = if extra.is_empty() {
+                String::new()
+            } else {
+                format!(" [{}]", extra.join(", "))
+            };
+            println!("  param {}: {}{extra} — {doc}", f.name, f.ty);
         }
     }
     0
