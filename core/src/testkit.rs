@@ -450,3 +450,102 @@ impl Node for FailNode {
         Ok(Outputs::new().with("cloud", inputs.cloud("cloud")?.clone()))
     }
 }
+
+/// A plugin's node built outside a graph, for the plugin's own unit tests: it is given
+/// the contexts the runtime would give (graph seed 1, no classes, no output folder).
+pub struct TestNode {
+    id: String,
+    node: BuiltNode,
+}
+
+impl TestNode {
+    /// Builds `plugin`'s node with id `id` from JSON parameters.
+    pub fn build<P: Plugin>(
+        plugin: &P,
+        id: &str,
+        params: serde_json::Value,
+    ) -> Result<TestNode, String> {
+        let params: P::Params = serde_json::from_value(params).map_err(|e| e.to_string())?;
+        let issues = params.validate();
+        if let Some(i) = issues.first() {
+            return Err(format!("{}: {}", i.field, i.message));
+        }
+        let ctx = BuildContext {
+            node_id: id,
+            graph_name: "test",
+            graph_dir: std::path::Path::new("."),
+            classes: &[],
+            seed: crate::seed::node_seed(1, id),
+            mode: crate::plugin::Mode::Run,
+            out_dir: None,
+        };
+        let node = plugin.build(params, &ctx)?;
+        Ok(TestNode {
+            id: id.to_string(),
+            node,
+        })
+    }
+
+    /// Runs the node on frame `index` with these inputs and ground truth.
+    pub fn run_frame(
+        &mut self,
+        index: usize,
+        truth: Option<&Truth>,
+        inputs: &[(&'static str, &crate::value::Value)],
+    ) -> NodeResult<Outputs> {
+        let name = format!("frame_{index:06}");
+        let ctx = FrameContext {
+            node_id: &self.id,
+            index,
+            name: &name,
+            sequence: "",
+            path: None,
+            seed: crate::seed::frame_seed(1, &self.id, index),
+            truth,
+            classes: &[],
+            out_dir: None,
+            timings_ms: &[],
+        };
+        let inputs = Inputs::new(inputs.iter().map(|(n, v)| (*n, Some(*v))).collect());
+        match &mut self.node {
+            BuiltNode::Stateless(n) => n.process(&ctx, &inputs),
+            BuiltNode::Stateful(n) => n.process(&ctx, &inputs),
+        }
+    }
+
+    /// Runs the node on frame 0 with these inputs.
+    pub fn run(&mut self, inputs: &[(&'static str, &crate::value::Value)]) -> NodeResult<Outputs> {
+        self.run_frame(0, None, inputs)
+    }
+
+    /// True when the plugin built a stateless node.
+    pub fn is_stateless(&self) -> bool {
+        matches!(self.node, BuiltNode::Stateless(_))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::value::Value;
+
+    #[test]
+    fn a_test_node_runs_like_in_a_graph() {
+        let mut n = TestNode::build(&Jitter, "j", serde_json::json!({"amount_m": 0.5})).unwrap();
+        assert!(n.is_stateless());
+        let v = Value::from(PointCloud::from_points(vec![[0.0; 3]; 4]));
+        let a = n.run(&[("cloud", &v)]).unwrap();
+        let b = n.run(&[("cloud", &v)]).unwrap();
+        let c = n.run_frame(1, None, &[("cloud", &v)]).unwrap();
+        let pts = |o: &Outputs| match o.get("cloud") {
+            Some(Value::Cloud(c)) => c.points.clone(),
+            _ => Vec::new(),
+        };
+        assert_eq!(pts(&a), pts(&b), "same frame, same seed");
+        assert_ne!(pts(&a), pts(&c), "another frame, another seed");
+        assert!(TestNode::build(&Jitter, "j", serde_json::json!({"amount": 1})).is_err());
+        let mut count = TestNode::build(&Count, "c", serde_json::json!({})).unwrap();
+        assert!(!count.is_stateless());
+        assert!(count.run(&[("cloud", &v)]).is_ok());
+    }
+}

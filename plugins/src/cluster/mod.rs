@@ -58,6 +58,8 @@ fn ports() -> (Vec<PortSpec>, Vec<PortSpec>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use flow_core::testkit::TestNode;
+    use serde_json::json;
 
     #[test]
     fn nodes_output_objects_of_the_input_cloud_and_note_counts() {
@@ -65,44 +67,15 @@ mod tests {
         pts.extend((0..4).map(|i| [1.0 + i as f32 * 0.01, 0.0, 0.0]));
         pts.push([f32::NAN; 3]);
         let cloud = Arc::new(PointCloud::from_points(pts));
-        let ctx = BuildContext {
-            node_id: "objects",
-            graph_name: "g",
-            graph_dir: std::path::Path::new("."),
-            classes: &[],
-            seed: 1,
-            mode: Mode::Run,
-            out_dir: None,
-        };
-        let frame = FrameContext {
-            node_id: "objects",
-            index: 0,
-            name: "f",
-            sequence: "",
-            path: None,
-            seed: 3,
-            truth: None,
-            classes: &[],
-            out_dir: None,
-            timings_ms: &[],
-        };
-        let db = Dbscan.build(
-            serde_json::from_value(serde_json::json!({"eps_m": 0.015, "min_points": 3})).unwrap(),
-            &ctx,
-        );
-        let eu = Euclidean.build(
-            serde_json::from_value(serde_json::json!({"tolerance_m": 0.015, "min_size": 5}))
-                .unwrap(),
-            &ctx,
+        let db = TestNode::build(&Dbscan, "objects", json!({"eps_m": 0.015, "min_points": 3}));
+        let eu = TestNode::build(
+            &Euclidean,
+            "objects",
+            json!({"tolerance_m": 0.015, "min_size": 5}),
         );
         let v = Value::Cloud(Arc::clone(&cloud));
         for (node, clusters) in [(db, 2.0), (eu, 1.0)] {
-            let Ok(BuiltNode::Stateless(node)) = node else {
-                panic!("stateless node expected")
-            };
-            let out = node
-                .process(&frame, &Inputs::new(vec![("cloud", Some(&v))]))
-                .unwrap();
+            let out = node.unwrap().run(&[("cloud", &v)]).unwrap();
             let Some(Value::Objects(o)) = out.get("objects") else {
                 panic!("objects expected")
             };

@@ -436,38 +436,11 @@ mod tests {
 
     #[test]
     fn the_node_outputs_plane_and_rest_and_notes_the_model() {
-        let node = match RansacPlane.build(
-            serde_json::from_value(serde_json::json!({"threshold_m": 0.002, "axis": [0, 0, 1]}))
-                .unwrap(),
-            &BuildContext {
-                node_id: "floor",
-                graph_name: "g",
-                graph_dir: std::path::Path::new("."),
-                classes: &[],
-                seed: 1,
-                mode: Mode::Run,
-                out_dir: None,
-            },
-        ) {
-            Ok(BuiltNode::Stateless(n)) => n,
-            _ => panic!("stateless node expected"),
-        };
-        let ctx = FrameContext {
-            node_id: "floor",
-            index: 0,
-            name: "f",
-            sequence: "",
-            path: None,
-            seed: 3,
-            truth: None,
-            classes: &[],
-            out_dir: None,
-            timings_ms: &[],
-        };
+        let params = serde_json::json!({"threshold_m": 0.002, "axis": [0, 0, 1]});
+        let mut node = flow_core::testkit::TestNode::build(&RansacPlane, "floor", params).unwrap();
+        assert!(node.is_stateless());
         let v = Value::from(scene());
-        let out = node
-            .process(&ctx, &Inputs::new(vec![("cloud", Some(&v))]))
-            .unwrap();
+        let out = node.run(&[("cloud", &v)]).unwrap();
         let (Some(Value::Cloud(plane)), Some(Value::Cloud(rest))) =
             (out.get("plane"), out.get("rest"))
         else {
@@ -477,9 +450,7 @@ mod tests {
         assert_eq!(out.notes()["inliers"], serde_json::json!(1600.0));
         assert_eq!(out.notes()["found"], serde_json::json!(1.0));
         let empty = Value::from(PointCloud::default());
-        let out = node
-            .process(&ctx, &Inputs::new(vec![("cloud", Some(&empty))]))
-            .unwrap();
+        let out = node.run(&[("cloud", &empty)]).unwrap();
         assert_eq!(out.notes()["found"], serde_json::json!(0.0));
     }
 }
