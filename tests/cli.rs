@@ -1,22 +1,9 @@
 //! End-to-end tests of the `flow` binary: checking, running, listing, drawing.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn flow(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_flow"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("flow runs")
-}
-
-fn text(o: &Output) -> (String, String) {
-    (
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
-}
+mod common;
+use common::*;
 
 #[test]
 fn check_reports_every_mistake_with_position_node_and_field() {

@@ -1,15 +1,10 @@
 //! End-to-end tests of reading frames, ground truth and the file tools.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
-fn flow(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_flow"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("flow runs")
-}
+mod common;
+use common::*;
 
 fn shared() -> Option<PathBuf> {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared");
@@ -19,10 +14,6 @@ fn shared() -> Option<PathBuf> {
         eprintln!("skipped: no shared/ folder beside the repository");
         None
     }
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
 }
 
 #[test]
