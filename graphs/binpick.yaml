@@ -1,5 +1,7 @@
 # Bin picking with a time-of-flight camera 42 cm above a bin of pipe fittings
 # (224 × 171 pixels, organized clouds in metres, camera frame: x right, y down, z forward).
+# Frames come from the built-in simulator; for recorded scans:
+#   flow run graphs/binpick.yaml --input ../shared/data/sample/binpick --truth ../shared/data/sample/binpick_gt
 # Stages so far: invalid returns dropped, crop to the bin's inside, the floor removed by an
 # axis-constrained RANSAC plane, the parts split by DBSCAN (eps 8 mm, min 40: the study's
 # best setting for piled parts), results written per frame. Descriptors, classification,
@@ -8,11 +10,7 @@ flow: 1
 name: binpick
 seed: 7
 classes: [tee, elbow, straight, threaded]
-source:
-  plugin: io.read
-  params:
-    path: ../../shared/data/sample/binpick
-    truth_dir: ../../shared/data/sample/binpick_gt
+source: {plugin: sim.binpick, params: {scenes: 30, stacking: mixed}}
 nodes:
   - {id: finite,  plugin: filter.finite}
   - {id: crop,    plugin: filter.passthrough, params: {x: [-0.14, 0.155], y: [-0.098, 0.098]}}

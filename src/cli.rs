@@ -125,6 +125,23 @@ enum Command {
         #[arg(long, default_value_t = 7)]
         reps: usize,
     },
+    /// Write a simulator's frames with ground truth (`NAME.pcd`, `NAME.gt.pcd`, `NAME.gt.json`).
+    Sim {
+        /// The simulator: `binpick` for `sim.binpick`, ...
+        kind: String,
+        /// Output folder; frames go to one sub-folder per sequence.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Frames to write.
+        #[arg(long, value_name = "N")]
+        frames: Option<usize>,
+        /// Seed every frame derives from.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// A simulator parameter: `param=value` (`stacking=piled`).
+        #[arg(long = "set", value_name = "PARAM=VALUE")]
+        set: Vec<String>,
+    },
     /// Print a graph as Graphviz DOT or Mermaid.
     Graph {
         #[command(flatten)]
@@ -157,6 +174,13 @@ pub fn main_with(registry: Registry) -> i32 {
         Command::Run { graph, exec } => cmd_run(&registry, &graph, exec, Mode::Run),
         Command::Train { graph, exec } => cmd_run(&registry, &graph, exec, Mode::Train),
         Command::Info { files, json } => crate::files::cmd_info(&files, json),
+        Command::Sim {
+            kind,
+            out,
+            frames,
+            seed,
+            set,
+        } => crate::sim::cmd_sim(&registry, &kind, &out, frames, seed, &set),
         Command::Bench { op, file, reps } => crate::bench::cmd_bench(op, &file, reps),
         Command::Convert {
             input,

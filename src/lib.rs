@@ -10,6 +10,7 @@
 mod bench;
 mod cli;
 mod files;
+mod sim;
 
 pub use cli::main_with;
 pub use flow_core::registry::Registry;

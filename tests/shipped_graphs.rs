@@ -1,33 +1,15 @@
 //! The shipped graphs run from a clean clone and give results worth reading.
 
 use std::path::Path;
-use std::process::Command;
 
-#[test]
-fn binpick_runs_on_the_sample_scenes_and_writes_results() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    if !root.join("../shared/data/sample").is_dir() {
-        eprintln!("skipped: no shared/ folder beside the repository");
-        return;
-    }
-    let d = tempfile::tempdir().unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_flow"))
-        .args([
-            "run",
-            "graphs/binpick.yaml",
-            "--out",
-            d.path().to_str().unwrap(),
-            "--threads",
-            "2",
-        ])
-        .current_dir(root)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let s: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(d.path().join("summary.json")).unwrap()).unwrap();
+mod common;
+use common::*;
+
+/// Checks a binpick run's summary and its per-frame files for `frames` (condition, scene).
+fn check_binpick(dir: &Path, frames: usize, files: &[(&str, &str)]) {
+    let s = summary(dir);
     assert_eq!(s["graph"], "binpick");
-    assert_eq!(s["frames"], 6);
+    assert_eq!(s["frames"], frames);
     // The floor is found on every frame, horizontal, 42 cm below the camera.
     let floor = &s["frame_metrics"]["floor"];
     assert_eq!(floor["found"]["min"], 1.0);
@@ -41,17 +23,12 @@ fn binpick_runs_on_the_sample_scenes_and_writes_results() {
         s["frame_metrics"]["objects"]["clusters"]["min"]
             .as_f64()
             .unwrap()
-            >= 3.0
+            >= 3.0,
+        "{s}"
     );
-    for (cond, scene) in [
-        ("arbitrary", "scene_0000"),
-        ("piled", "scene_0001"),
-        ("separated", "scene_0000"),
-    ] {
-        let j: serde_json::Value = serde_json::from_slice(
-            &std::fs::read(d.path().join(cond).join(format!("{scene}.objects.json"))).unwrap(),
-        )
-        .unwrap();
+    for (cond, scene) in files {
+        let path = dir.join(cond).join(format!("{scene}.objects.json"));
+        let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
         assert_eq!(
             j["classes"],
             serde_json::json!(["tee", "elbow", "straight", "threaded"])
@@ -60,11 +37,125 @@ fn binpick_runs_on_the_sample_scenes_and_writes_results() {
             j["objects"].as_array().unwrap().len() >= 3,
             "{cond}/{scene}"
         );
-        assert!(
-            d.path()
-                .join(cond)
-                .join(format!("{scene}.labeled.pcd"))
-                .exists()
-        );
+        assert!(dir.join(cond).join(format!("{scene}.labeled.pcd")).exists());
     }
+}
+
+#[test]
+fn binpick_runs_on_the_simulator() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().to_str().unwrap();
+    let o = flow(&[
+        "run",
+        "graphs/binpick.yaml",
+        "--set",
+        "source.scenes=3",
+        "--set",
+        "source.stacking=piled",
+        "--out",
+        out,
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    check_binpick(
+        d.path(),
+        3,
+        &[("piled", "scene_0000"), ("piled", "scene_0002")],
+    );
+}
+
+#[test]
+fn binpick_runs_on_the_recorded_sample_scenes() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let sample = root.join("../shared/data/sample");
+    if !sample.is_dir() {
+        eprintln!("skipped: no shared/ folder beside the repository");
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let input = sample.join("binpick");
+    let truth = sample.join("binpick_gt");
+    let o = flow(&[
+        "run",
+        "graphs/binpick.yaml",
+        "--input",
+        input.to_str().unwrap(),
+        "--truth",
+        truth.to_str().unwrap(),
+        "--out",
+        d.path().to_str().unwrap(),
+        "--threads",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    check_binpick(
+        d.path(),
+        6,
+        &[
+            ("arbitrary", "scene_0000"),
+            ("piled", "scene_0001"),
+            ("separated", "scene_0000"),
+        ],
+    );
+}
+
+#[test]
+fn sim_writes_frames_and_truth_that_read_back() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().to_str().unwrap();
+    let o = flow(&[
+        "sim",
+        "binpick",
+        "--out",
+        out,
+        "--frames",
+        "2",
+        "--seed",
+        "5",
+        "--set",
+        "stacking=separated",
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let dir = d.path().join("separated");
+    let o = flow(&[
+        "info",
+        "--json",
+        dir.join("scene_0000.pcd").to_str().unwrap(),
+        dir.join("scene_0000.gt.pcd").to_str().unwrap(),
+    ]);
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (j[0]["width"].as_u64(), j[0]["height"].as_u64()),
+        (Some(224), Some(171))
+    );
+    assert_eq!(j[0]["valid_points"], j[1]["valid_points"]);
+    let names: Vec<&str> = j[1]["fields"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["x", "y", "z", "instance", "class"]);
+    let gt: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("scene_0001.gt.json")).unwrap()).unwrap();
+    assert_eq!(gt["classes"][0], "tee");
+    let n = gt["objects"].as_array().unwrap().len();
+    assert!(
+        (4..=8).contains(&n),
+        "separated scenes hold 4 to 8 parts, got {n}"
+    );
+    // The written frames run through the graph with their truth, like recorded ones.
+    let o = flow(&[
+        "run",
+        "tests/graphs/engine.yaml",
+        "--input",
+        dir.to_str().unwrap(),
+        "--out",
+        out,
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert_eq!(summary(d.path())["metrics"]["count"]["truth_frames"], 2);
+    // An unknown simulator is an error naming the ones there are.
+    let o = flow(&["sim", "nothing", "--out", out]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).1.contains("sim.binpick"));
 }

@@ -339,6 +339,11 @@ pub trait FrameSource: Send + Sync {
     fn frames(&self) -> &[FrameInfo];
     /// Loads frame `index`; `seed` derives from the graph seed and the frame index.
     fn load(&self, index: usize, seed: u64) -> Result<SourceFrame, String>;
+
+    /// The class names its ground truth indexes, when the source knows them.
+    fn classes(&self) -> Vec<String> {
+        Vec::new()
+    }
 }
 
 /// A source plugin: where frames come from (a simulator, a folder of files).

@@ -240,6 +240,21 @@ impl Registry {
         self.plugins.keys().copied()
     }
 
+    /// Opens the source plugin `name` with JSON parameters, outside a graph
+    /// (`flow sim` writes a simulator's frames this way).
+    pub fn open_source(
+        &self,
+        name: &str,
+        params: Json,
+        ctx: &BuildContext,
+    ) -> Result<Box<dyn FrameSource>, String> {
+        match self.plugins.get(name) {
+            Some(p) if p.info().kind == PluginKind::Source => p.open(params, ctx),
+            Some(_) => Err(format!("`{name}` is not a source")),
+            None => Err(format!("unknown source `{name}`")),
+        }
+    }
+
     pub(crate) fn get(&self, name: &str) -> Option<&Arc<dyn Erased>> {
         self.plugins.get(name)
     }

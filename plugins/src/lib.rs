@@ -7,6 +7,7 @@ pub mod filter;
 pub mod geom;
 pub mod io;
 pub mod segment;
+pub mod sim;
 
 /// Registers every built-in plugin.
 pub fn register(registry: &mut Registry) {
@@ -14,4 +15,5 @@ pub fn register(registry: &mut Registry) {
     io::register(registry);
     segment::register(registry);
     cluster::register(registry);
+    sim::register(registry);
 }

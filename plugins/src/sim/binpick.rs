@@ -1,0 +1,224 @@
+//! `sim.binpick`: a ToF camera above a bin of pipe fittings, with ground truth.
+
+use flow_core::prelude::*;
+use flow_core::seed::{frame_seed, rng};
+use parry3d::math::Vec3;
+use rand::Rng;
+
+use super::mesh::CLASSES;
+use super::scene::{self, Scene, Stacking};
+use super::tof::{self, Camera};
+
+/// Parameters of `sim.binpick`.
+#[derive(Clone, Debug, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct BinpickParams {
+    /// Number of scenes (frames) to generate.
+    #[serde(default = "default_scenes")]
+    #[schemars(range(min = 1, max = 100000))]
+    pub scenes: usize,
+    /// How the parts lie: `separated`, `piled`, `arbitrary`, or `mixed` (drawn per scene).
+    #[serde(default = "default_stacking")]
+    pub stacking: Stacking,
+    /// Overrides the seed derived from the graph seed; frames then depend on it alone.
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Applies the sensor noise model (range noise, flying pixels, dropouts).
+    #[serde(default = "default_noise")]
+    pub noise: bool,
+}
+
+fn default_scenes() -> usize {
+    30
+}
+
+fn default_stacking() -> Stacking {
+    Stacking::Mixed
+}
+
+fn default_noise() -> bool {
+    true
+}
+
+impl Default for BinpickParams {
+    fn default() -> Self {
+        BinpickParams {
+            scenes: default_scenes(),
+            stacking: default_stacking(),
+            seed: None,
+            noise: default_noise(),
+        }
+    }
+}
+
+impl Params for BinpickParams {}
+
+/// One planned frame: its condition and name.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Planned {
+    /// The condition (never `Mixed`).
+    pub stacking: Stacking,
+    /// `scene_XXXX`, counted per condition.
+    pub name: String,
+}
+
+const CONDITIONS: [Stacking; 3] = [Stacking::Separated, Stacking::Piled, Stacking::Arbitrary];
+
+/// The conditions and names of all frames, in frame order (grouped by condition).
+pub fn plan(params: &BinpickParams) -> Vec<Planned> {
+    let mut conds: Vec<Stacking> = match params.stacking {
+        Stacking::Mixed => {
+            let mut r = rng(frame_seed(params.seed.unwrap_or(0), "sim.binpick.plan", 0));
+            (0..params.scenes)
+                .map(|_| CONDITIONS[r.random_range(0..CONDITIONS.len())])
+                .collect()
+        }
+        s => vec![s; params.scenes],
+    };
+    conds.sort_by_key(|c| CONDITIONS.iter().position(|k| k == c));
+    let mut counters = [0usize; 3];
+    conds
+        .into_iter()
+        .map(|stacking| {
+            let k = CONDITIONS.iter().position(|c| *c == stacking).unwrap_or(0);
+            let name = format!("scene_{:04}", counters[k]);
+            counters[k] += 1;
+            Planned { stacking, name }
+        })
+        .collect()
+}
+
+/// The seed a frame is generated from: `seed`, or the override of `params.seed`.
+fn effective_seed(params: &BinpickParams, index: usize, seed: u64) -> u64 {
+    params
+        .seed
+        .map_or(seed, |s| frame_seed(s, "sim.binpick", index))
+}
+
+/// The scene and camera of frame `index` (before rendering).
+pub fn build_scene(params: &BinpickParams, index: usize, seed: u64) -> (Scene, Camera, Stacking) {
+    let stacking = plan(params)
+        .get(index)
+        .map_or(Stacking::Piled, |p| p.stacking);
+    let mut r = rng(effective_seed(params, index, seed));
+    let scene = scene::generate(stacking, &mut r);
+    let camera = Camera::looking_down(
+        r.random_range(-0.008f32..0.008),
+        r.random_range(-0.008f32..0.008),
+        r.random_range(-0.03f32..0.03),
+    );
+    (scene, camera, stacking)
+}
+
+/// Renders frame `index` of a `sim.binpick` run: the organized cloud and its truth.
+///
+/// The same `(params, index, seed)` gives the same frame; noise draws from its own
+/// stream, so a noise-free render shows the same scene.
+pub fn render_scene(params: &BinpickParams, index: usize, seed: u64) -> SourceFrame {
+    let (scene, camera, _) = build_scene(params, index, seed);
+    let hits = tof::cast(&scene, &camera);
+    let mut noise_rng = rng(effective_seed(params, index, seed) ^ 0x6E01_5E5E_ED00_0001);
+    let image = tof::expose(&hits, params.noise.then_some(&mut noise_rng));
+    let class: Vec<i32> = image
+        .instance
+        .iter()
+        .map(|&i| {
+            usize::try_from(i)
+                .ok()
+                .and_then(|i| scene.parts.get(i))
+                .map_or(-1, |p| p.model.class.index() as i32)
+        })
+        .collect();
+    let cam_t = camera.rotation.transpose();
+    let objects = scene
+        .parts
+        .iter()
+        .enumerate()
+        .map(|(id, p)| {
+            let m = &p.model;
+            let centre_w = p.rotation * ((m.aabb_min + m.aabb_max) / 2.0) + p.translation;
+            let c = camera.to_camera(centre_w);
+            let e: Vec3 = m.aabb_max - m.aabb_min;
+            let rot = cam_t * p.rotation;
+            let rotation =
+                std::array::from_fn(|i| std::array::from_fn(|j| f64::from(rot.col(j)[i])));
+            TruthObject {
+                id: id as i64,
+                label: m.class.name().to_string(),
+                obb: Some(Obb {
+                    center: [c.x, c.y, c.z].map(f64::from),
+                    extent: [e.x, e.y, e.z].map(f64::from),
+                    rotation,
+                }),
+                track: None,
+            }
+        })
+        .collect();
+    let mut cloud = PointCloud::from_points(image.points);
+    cloud.width = tof::WIDTH;
+    cloud.height = tof::HEIGHT;
+    SourceFrame {
+        cloud,
+        truth: Some(Truth {
+            instance: Some(image.instance),
+            class: Some(class),
+            objects,
+        }),
+    }
+}
+
+/// The `sim.binpick` source.
+pub struct Binpick;
+
+struct BinpickSource {
+    params: BinpickParams,
+    infos: Vec<FrameInfo>,
+}
+
+impl Source for Binpick {
+    type Params = BinpickParams;
+    fn name(&self) -> &'static str {
+        "sim.binpick"
+    }
+    fn doc(&self) -> &'static str {
+        "simulated ToF camera above a bin of pipe fittings (tee, elbow, straight, threaded), with ground truth"
+    }
+    fn open(
+        &self,
+        params: BinpickParams,
+        _: &BuildContext,
+    ) -> Result<Box<dyn FrameSource>, String> {
+        let infos = plan(&params)
+            .into_iter()
+            .map(|p| FrameInfo {
+                name: p.name,
+                sequence: p.stacking.name().to_string(),
+                path: None,
+            })
+            .collect();
+        Ok(Box::new(BinpickSource { params, infos }))
+    }
+}
+
+impl FrameSource for BinpickSource {
+    fn frames(&self) -> &[FrameInfo] {
+        &self.infos
+    }
+    fn load(&self, index: usize, seed: u64) -> Result<SourceFrame, String> {
+        if index >= self.infos.len() {
+            return Err(format!(
+                "frame {index} out of range ({} scenes)",
+                self.infos.len()
+            ));
+        }
+        Ok(render_scene(&self.params, index, seed))
+    }
+    fn classes(&self) -> Vec<String> {
+        CLASSES.iter().map(|c| c.to_string()).collect()
+    }
+}
+
+/// The class names of `sim.binpick`, in class-index order.
+pub fn classes() -> &'static [&'static str] {
+    &CLASSES
+}

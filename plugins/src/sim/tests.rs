@@ -1,0 +1,189 @@
+//! Tests of `sim.binpick` renders.
+
+use parry3d::math::Vec3;
+use parry3d::query::PointQuery;
+
+use super::binpick::{BinpickParams, build_scene, render_scene};
+use super::scene::Stacking;
+use super::tof;
+
+fn params(stacking: Stacking, noise: bool) -> BinpickParams {
+    BinpickParams {
+        scenes: 3,
+        stacking,
+        seed: None,
+        noise,
+    }
+}
+
+#[test]
+fn same_seed_same_frame() {
+    let p = params(Stacking::Piled, true);
+    let a = render_scene(&p, 1, 42);
+    let b = render_scene(&p, 1, 42);
+    let bits = |f: &flow_core::plugin::SourceFrame| {
+        f.cloud
+            .points
+            .iter()
+            .flat_map(|q| q.map(f32::to_bits))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(bits(&a), bits(&b));
+    assert_eq!(a.truth, b.truth);
+    let c = render_scene(&p, 1, 43);
+    assert_ne!(bits(&a), bits(&c));
+}
+
+#[test]
+fn cloud_is_organized_with_nan_for_invalid() {
+    let f = render_scene(&params(Stacking::Separated, true), 0, 5);
+    assert_eq!((f.cloud.width, f.cloud.height), (224, 171));
+    assert_eq!(f.cloud.points.len(), 224 * 171);
+    let t = f
+        .truth
+        .as_ref()
+        .map(|t| t.instance.clone().unwrap_or_default());
+    let inst = t.unwrap_or_default();
+    assert_eq!(inst.len(), 224 * 171);
+    for (p, i) in f.cloud.points.iter().zip(&inst) {
+        let finite = p.iter().all(|v| v.is_finite());
+        assert!(finite || p.iter().all(|v| v.is_nan()));
+        if !finite {
+            assert_eq!(*i, -1);
+        }
+    }
+}
+
+#[test]
+fn foreground_points_lie_on_their_meshes() {
+    let mut worst = 0.0f32;
+    for (k, st) in [Stacking::Piled, Stacking::Arbitrary]
+        .into_iter()
+        .enumerate()
+    {
+        let p = params(st, false);
+        let seed = 100 + k as u64;
+        let (scene, camera, _) = build_scene(&p, 0, seed);
+        let f = render_scene(&p, 0, seed);
+        let truth = f.truth.unwrap_or_default();
+        let inst = truth.instance.unwrap_or_default();
+        let class = truth.class.unwrap_or_default();
+        let mut fg = 0;
+        for (i, q) in f.cloud.points.iter().enumerate() {
+            let Ok(id) = usize::try_from(inst[i]) else {
+                continue;
+            };
+            fg += 1;
+            let part = &scene.parts[id];
+            assert_eq!(class[i], part.model.class.index() as i32);
+            let w = camera.to_world(Vec3::new(q[0], q[1], q[2]));
+            let proj = part.model.mesh.project_point(&part.pose(), w, false);
+            worst = worst.max((proj.point - w).length());
+        }
+        assert!(fg > 500, "{st:?}: only {fg} foreground points");
+        assert_eq!(truth.objects.len(), scene.parts.len());
+    }
+    eprintln!("max distance of a foreground point to its mesh: {worst:.6} m");
+    assert!(worst < 0.003, "{worst}");
+}
+
+#[test]
+fn noise_matches_the_documented_model() {
+    let seed = 9;
+    let noisy = render_scene(&params(Stacking::Separated, true), 0, seed);
+    let clean = render_scene(&params(Stacking::Separated, false), 0, seed);
+    let n = noisy.cloud.points.len() as f64;
+    let invalid_noisy = noisy.cloud.points.iter().filter(|p| p[2].is_nan()).count();
+    let invalid_clean = clean.cloud.points.iter().filter(|p| p[2].is_nan()).count();
+    let extra = (invalid_noisy as f64 - invalid_clean as f64) / n;
+    eprintln!("extra invalid fraction with noise: {extra:.4}");
+    assert!((0.003..0.012).contains(&extra), "{extra}");
+    // Range noise on floor pixels near the image centre (normal incidence).
+    let ci = clean
+        .truth
+        .as_ref()
+        .and_then(|t| t.instance.clone())
+        .unwrap_or_default();
+    let ni = noisy
+        .truth
+        .as_ref()
+        .and_then(|t| t.instance.clone())
+        .unwrap_or_default();
+    let mut diffs = Vec::new();
+    let mut ranges = Vec::new();
+    for v in 40..130 {
+        for u in 50..170 {
+            let i = v * tof::WIDTH + u;
+            let (c, q) = (clean.cloud.points[i], noisy.cloud.points[i]);
+            if ci[i] != -1 || ni[i] != -1 || !c[2].is_finite() || !q[2].is_finite() {
+                continue;
+            }
+            if (c[2] - 0.42).abs() > 0.002 {
+                continue;
+            }
+            let len = Vec3::from(c).length();
+            let diff = (Vec3::from(q).length() - len) as f64;
+            if diff.abs() < 0.02 {
+                diffs.push(diff);
+                ranges.push(len as f64);
+            }
+        }
+    }
+    assert!(diffs.len() > 2000, "{} floor pixels", diffs.len());
+    let m = diffs.len() as f64;
+    let mean = diffs.iter().sum::<f64>() / m;
+    // Robust sigma (median absolute deviation): flying pixels at part edges are outliers.
+    let mut dev: Vec<f64> = diffs.iter().map(|d| (d - mean).abs()).collect();
+    dev.sort_by(f64::total_cmp);
+    let sd = 1.4826 * dev[dev.len() / 2];
+    let expect = ranges.iter().map(|&r| 0.0005 + 0.0025 * r).sum::<f64>() / m;
+    eprintln!("floor range noise sd {sd:.6} m (model {expect:.6} m), mean {mean:.6}");
+    assert!((sd / expect - 1.0).abs() < 0.1, "sd {sd} vs {expect}");
+    assert!(mean.abs() < 0.0002);
+}
+
+#[test]
+fn counts_and_sequences_follow_the_stacking() {
+    let p = BinpickParams {
+        scenes: 12,
+        ..BinpickParams::default()
+    };
+    let planned = super::binpick::plan(&p);
+    assert_eq!(planned.len(), 12);
+    assert!(planned.iter().all(|q| q.stacking != Stacking::Mixed));
+    let f = render_scene(&params(Stacking::Arbitrary, false), 2, 77);
+    let n = f.truth.map_or(0, |t| t.objects.len());
+    assert!((10..=16).contains(&n), "{n}");
+}
+
+#[test]
+fn statistics_resemble_the_sample_scenes() {
+    let dir = std::path::Path::new("/work/shared/data/sample/binpick/piled");
+    let Ok(sample) = crate::io::read_cloud(&dir.join("scene_0000.pcd")) else {
+        eprintln!("sample data not found; skipped");
+        return;
+    };
+    let stats = |c: &flow_core::cloud::PointCloud| {
+        let valid: Vec<f32> = c
+            .points
+            .iter()
+            .filter(|p| p[2].is_finite())
+            .map(|p| p[2])
+            .collect();
+        let mut z = valid.clone();
+        z.sort_by(f32::total_cmp);
+        (valid.len() as f64 / c.points.len() as f64, z[z.len() / 2])
+    };
+    let ours = render_scene(&params(Stacking::Piled, true), 0, 3);
+    let (fs, zs) = stats(&sample);
+    let (fo, zo) = stats(&ours.cloud);
+    eprintln!(
+        "valid fraction sample {fs:.3} ours {fo:.3}; median depth sample {zs:.4} ours {zo:.4}"
+    );
+    assert_eq!(
+        (sample.width, sample.height),
+        (ours.cloud.width, ours.cloud.height)
+    );
+    assert!(fo > 0.85 && fs > 0.85);
+    assert!((zs - zo).abs() < 0.004);
+}

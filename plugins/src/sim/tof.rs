@@ -1,0 +1,219 @@
+//! The time-of-flight camera: pinhole model, ray casting and the sensor noise model.
+//!
+//! Noise model (when enabled): range noise with sigma = 0.5 mm + 0.25 % of the range,
+//! growing at grazing incidence as `1 / sqrt(max(cos θ, 0.25))`; about 1 % of all
+//! pixels become "flying pixels" at depth edges, with a depth between the foreground
+//! and the background and no instance; 0.5 % of the pixels are dropped at random.
+
+use parry3d::math::{Mat3, Vec3};
+use parry3d::query::{Ray, RayCast};
+use rand::Rng;
+
+use super::scene::Scene;
+
+/// Image width, pixels.
+pub const WIDTH: usize = 224;
+/// Image height, pixels.
+pub const HEIGHT: usize = 171;
+/// Focal length along x, pixels.
+pub const FX: f32 = 186.40;
+/// Focal length along y, pixels.
+pub const FY: f32 = 206.42;
+/// Principal point x, pixels.
+pub const CX: f32 = 111.5;
+/// Principal point y, pixels.
+pub const CY: f32 = 85.0;
+/// Height of the camera above the bin floor, metres.
+pub const HEIGHT_ABOVE_FLOOR: f32 = 0.42;
+/// Depth of the room floor seen past the table edge (invalid: beyond range), metres.
+pub const ROOM_DEPTH: f32 = 1.22;
+/// Largest valid depth, metres.
+pub const MAX_DEPTH: f32 = 1.0;
+/// Fraction of all pixels turned into flying pixels.
+pub const FLYING_FRACTION: f64 = 0.01;
+/// Fraction of pixels dropped at random.
+pub const DROPOUT: f64 = 0.005;
+
+/// Range noise sigma at normal incidence for a range, metres.
+pub fn range_sigma(range: f32) -> f32 {
+    0.0005 + 0.0025 * range
+}
+
+/// The camera pose: world-from-camera rotation and the optical centre.
+#[derive(Clone, Copy, Debug)]
+pub struct Camera {
+    /// World-from-camera rotation (camera x right, y down, z forward).
+    pub rotation: Mat3,
+    /// Optical centre in the world, metres.
+    pub origin: Vec3,
+}
+
+impl Camera {
+    /// A camera looking straight down from above the bin floor, offset by `(dx, dy)`
+    /// and turned by `yaw` about the vertical.
+    pub fn looking_down(dx: f32, dy: f32, yaw: f32) -> Camera {
+        let flip = Mat3::from_diagonal(Vec3::new(1.0, -1.0, -1.0));
+        Camera {
+            rotation: Mat3::from_rotation_z(yaw) * flip,
+            origin: Vec3::new(dx, dy, HEIGHT_ABOVE_FLOOR),
+        }
+    }
+
+    /// World point to camera frame.
+    pub fn to_camera(&self, p: Vec3) -> Vec3 {
+        self.rotation.transpose() * (p - self.origin)
+    }
+
+    /// Camera point to world frame.
+    pub fn to_world(&self, p: Vec3) -> Vec3 {
+        self.rotation * p + self.origin
+    }
+}
+
+/// The camera-frame ray of pixel `(u, v)`, scaled to z = 1.
+pub fn pixel_ray(u: usize, v: usize) -> Vec3 {
+    Vec3::new((u as f32 - CX) / FX, (v as f32 - CY) / FY, 1.0)
+}
+
+/// What one pixel sees before noise.
+#[derive(Clone, Copy, Debug)]
+pub struct Hit {
+    /// Depth (camera z), metres; [`ROOM_DEPTH`] when only the room floor is hit.
+    pub depth: f32,
+    /// Part index, or -1 for the bin, table and room.
+    pub instance: i32,
+    /// Cosine of the incidence angle.
+    pub cos_incidence: f32,
+}
+
+/// Casts every pixel's ray against the scene; row-major, `v * WIDTH + u`.
+pub fn cast(scene: &Scene, camera: &Camera) -> Vec<Hit> {
+    let poses: Vec<_> = scene.parts.iter().map(|p| p.pose()).collect();
+    let mut out = Vec::with_capacity(WIDTH * HEIGHT);
+    for v in 0..HEIGHT {
+        for u in 0..WIDTH {
+            let d_cam = pixel_ray(u, v);
+            let dir = camera.rotation * d_cam;
+            let ray = Ray::new(camera.origin, dir);
+            let mut best = Hit {
+                depth: ROOM_DEPTH,
+                instance: -1,
+                cos_incidence: 1.0,
+            };
+            let unit = dir.normalize();
+            for s in &scene.slabs {
+                if let Some(h) = s
+                    .shape
+                    .cast_ray_and_get_normal(&s.pose, &ray, best.depth, true)
+                    && h.time_of_impact < best.depth
+                {
+                    best = Hit {
+                        depth: h.time_of_impact,
+                        instance: -1,
+                        cos_incidence: h.normal.dot(unit).abs(),
+                    };
+                }
+            }
+            for (i, (p, pose)) in scene.parts.iter().zip(&poses).enumerate() {
+                if let Some(h) = p
+                    .model
+                    .mesh
+                    .cast_ray_and_get_normal(pose, &ray, best.depth, false)
+                    && h.time_of_impact < best.depth
+                {
+                    best = Hit {
+                        depth: h.time_of_impact,
+                        instance: i as i32,
+                        cos_incidence: h.normal.dot(unit).abs(),
+                    };
+                }
+            }
+            out.push(best);
+        }
+    }
+    out
+}
+
+/// The rendered image: per-pixel camera point (NaN if invalid) and instance.
+pub struct Image {
+    /// Camera-frame points, NaN where invalid.
+    pub points: Vec<[f32; 3]>,
+    /// Part index per pixel, -1 for background, flying and invalid pixels.
+    pub instance: Vec<i32>,
+}
+
+/// Turns hits into points, applying the noise model when `rng` is given.
+pub fn expose<R: Rng>(hits: &[Hit], rng: Option<&mut R>) -> Image {
+    let n = hits.len();
+    let mut depth: Vec<f32> = hits.iter().map(|h| h.depth).collect();
+    let mut instance: Vec<i32> = hits.iter().map(|h| h.instance).collect();
+    let mut valid = vec![true; n];
+    if let Some(rng) = rng {
+        // Flying pixels at depth edges.
+        let edge_of = |i: usize| -> Option<f32> {
+            let (u, v) = (i % WIDTH, i / WIDTH);
+            let mut far: Option<f32> = None;
+            let mut look = |j: usize| {
+                let dj = hits[j].depth;
+                if dj - hits[i].depth > 0.01 || hits[i].depth - dj > 0.01 {
+                    far = Some(far.map_or(dj, |f: f32| f.max(dj)));
+                }
+            };
+            if u > 0 {
+                look(i - 1);
+            }
+            if u + 1 < WIDTH {
+                look(i + 1);
+            }
+            if v > 0 {
+                look(i - WIDTH);
+            }
+            if v + 1 < HEIGHT {
+                look(i + WIDTH);
+            }
+            far
+        };
+        let edges: Vec<(usize, f32)> = (0..n).filter_map(|i| edge_of(i).map(|f| (i, f))).collect();
+        let p = if edges.is_empty() {
+            0.0
+        } else {
+            (FLYING_FRACTION * n as f64 / edges.len() as f64).min(1.0)
+        };
+        for &(i, other) in &edges {
+            if rng.random_bool(p) {
+                let t: f32 = rng.random_range(0.1..0.9);
+                depth[i] = hits[i].depth + t * (other - hits[i].depth);
+                instance[i] = -1;
+            }
+        }
+        // Range noise along the ray.
+        for (i, h) in hits.iter().enumerate() {
+            let (u, v) = (i % WIDTH, i / WIDTH);
+            let len = pixel_ray(u, v).length();
+            let range = depth[i] * len;
+            let grazing = 1.0 / h.cos_incidence.max(0.25).sqrt();
+            let sigma = range_sigma(range) * grazing;
+            let u1: f32 = rng.random_range(f32::EPSILON..1.0);
+            let u2: f32 = rng.random();
+            let z = (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos();
+            depth[i] = (range + sigma * z) / len;
+        }
+        for ok in &mut valid {
+            if rng.random_bool(DROPOUT) {
+                *ok = false;
+            }
+        }
+    }
+    let mut points = Vec::with_capacity(n);
+    for i in 0..n {
+        let d = depth[i];
+        if valid[i] && d > 0.0 && d <= MAX_DEPTH {
+            let r = pixel_ray(i % WIDTH, i / WIDTH) * d;
+            points.push([r.x, r.y, r.z]);
+        } else {
+            points.push([f32::NAN; 3]);
+            instance[i] = -1;
+        }
+    }
+    Image { points, instance }
+}
