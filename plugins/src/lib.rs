@@ -3,6 +3,7 @@
 use flow_core::registry::Registry;
 
 pub mod cluster;
+pub mod describe;
 pub mod filter;
 pub mod geom;
 pub mod io;
@@ -15,5 +16,6 @@ pub fn register(registry: &mut Registry) {
     io::register(registry);
     segment::register(registry);
     cluster::register(registry);
+    describe::register(registry);
     sim::register(registry);
 }
