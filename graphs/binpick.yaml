@@ -4,8 +4,9 @@
 #   flow run graphs/binpick.yaml --input ../shared/data/sample/binpick --truth ../shared/data/sample/binpick_gt
 # Stages so far: invalid returns dropped, crop to the bin's inside, the floor removed by an
 # axis-constrained RANSAC plane, the parts split by DBSCAN (eps 8 mm, min 40: the study's
-# best setting for piled parts), results written per frame. Descriptors, classification,
-# boxes and scoring join as their plugins land.
+# best setting for piled parts), normals oriented to the camera, VFH and ESF per part, a
+# PCA box per part, results written per frame. Classification and scoring join as their
+# plugins land.
 flow: 1
 name: binpick
 seed: 7
@@ -16,4 +17,8 @@ nodes:
   - {id: crop,    plugin: filter.passthrough, params: {x: [-0.14, 0.155], y: [-0.098, 0.098]}}
   - {id: floor,   plugin: segment.ransac_plane, params: {threshold_m: 0.004, axis: [0, 0, 1], max_angle_deg: 10}}
   - {id: objects, plugin: cluster.dbscan, in: floor.rest, params: {eps_m: 0.008, min_points: 40}}
+  - {id: normals, plugin: describe.normals, params: {k: 20, orient: viewpoint}}
+  - {id: vfh,     plugin: describe.vfh}
+  - {id: esf,     plugin: describe.esf}
+  - {id: boxes,   plugin: describe.obb}
   - {id: out,     plugin: io.results, params: {dir: out/binpick}}

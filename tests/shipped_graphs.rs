@@ -33,10 +33,21 @@ fn check_binpick(dir: &Path, frames: usize, files: &[(&str, &str)]) {
             j["classes"],
             serde_json::json!(["tee", "elbow", "straight", "threaded"])
         );
-        assert!(
-            j["objects"].as_array().unwrap().len() >= 3,
-            "{cond}/{scene}"
-        );
+        let objects = j["objects"].as_array().unwrap();
+        assert!(objects.len() >= 3, "{cond}/{scene}");
+        // Each part has a box ordered by extent, smaller than the bin, and its descriptors.
+        for o in objects {
+            let e: Vec<f64> = o["obb"]["extent"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            assert!(
+                e[0] >= e[1] && e[1] >= e[2] && e[0] < 0.31,
+                "{cond}/{scene}: {e:?}"
+            );
+        }
         assert!(dir.join(cond).join(format!("{scene}.labeled.pcd")).exists());
     }
 }
