@@ -287,6 +287,12 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
         let mut wired: Vec<(&'static str, Option<usize>)> =
             inputs.iter().map(|p| (p.name, None)).collect();
         let mut unresolved = false;
+        // A problem with this node's `in`.
+        let in_err = |loc: Loc, msg: String| {
+            Diagnostic::new(&spec.file, loc, msg)
+                .node(&n.id, Some(&n.plugin))
+                .field("in")
+        };
         let mut connect =
             |port: &PortSpec,
              r: &PortRef,
@@ -300,12 +306,7 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
                         |s| format!("did you mean `{s}`?"),
                     );
                     let msg = format!("input `{}` names unknown node `{}`", port.name, r.node);
-                    cx.report.push(
-                        Diagnostic::new(&spec.file, r.loc, msg)
-                            .node(&n.id, Some(&n.plugin))
-                            .field("in")
-                            .help(help),
-                    );
+                    cx.report.push(in_err(r.loc, msg).help(help));
                     return;
                 };
                 let out = match &r.port {
@@ -324,12 +325,7 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
                         r.port.as_deref().unwrap_or("")
                     );
                     let help = format!("its outputs are: {}", have.join(", "));
-                    cx.report.push(
-                        Diagnostic::new(&spec.file, r.loc, msg)
-                            .node(&n.id, Some(&n.plugin))
-                            .field("in")
-                            .help(help),
-                    );
+                    cx.report.push(in_err(r.loc, msg).help(help));
                     return;
                 };
                 if out.ty != port.ty {
@@ -337,11 +333,7 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
                         "type mismatch on edge `{}.{}` → `{}.{}`: the output is {} but the input takes {}",
                         r.node, out.name, n.id, port.name, out.ty, port.ty
                     );
-                    cx.report.push(
-                        Diagnostic::new(&spec.file, r.loc, msg)
-                            .node(&n.id, Some(&n.plugin))
-                            .field("in"),
-                    );
+                    cx.report.push(in_err(r.loc, msg));
                     return;
                 }
                 if let Some(&j) = by_id.get(r.node.as_str()) {
@@ -356,11 +348,7 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
                 Some(port) => connect(port, r, &mut cx, &mut wired),
                 None => {
                     let msg = format!("`{}` takes no input", n.plugin);
-                    cx.report.push(
-                        Diagnostic::new(&spec.file, r.loc, msg)
-                            .node(&n.id, Some(&n.plugin))
-                            .field("in"),
-                    );
+                    cx.report.push(in_err(r.loc, msg));
                 }
             },
             Some(InputSpec::Named(list)) => {
@@ -378,12 +366,7 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
                             } else {
                                 format!("its inputs are: {}", have.join(", "))
                             };
-                            cx.report.push(
-                                Diagnostic::new(&spec.file, *loc, msg)
-                                    .node(&n.id, Some(&n.plugin))
-                                    .field("in")
-                                    .help(help),
-                            );
+                            cx.report.push(in_err(*loc, msg).help(help));
                         }
                     }
                 }
@@ -419,12 +402,7 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
             if p.required && slot.is_none() && !reported && !unresolved {
                 let msg = format!("required input `{name}` ({}) is not connected", p.ty);
                 let help = format!("add `in: {{{name}: NODE.PORT}}`");
-                cx.report.push(
-                    Diagnostic::new(&spec.file, n.loc, msg)
-                        .node(&n.id, Some(&n.plugin))
-                        .field("in")
-                        .help(help),
-                );
+                cx.report.push(in_err(n.loc, msg).help(help));
             }
         }
         wiring.push(wired);
