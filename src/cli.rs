@@ -17,9 +17,9 @@ use flow_core::svalue::{Entry, SKind, SValue};
 use flow_core::value::Value;
 
 /// Exit status of a run that failed on a frame.
-const EXIT_FAILED: i32 = 1;
+pub(crate) const EXIT_FAILED: i32 = 1;
 /// Exit status of a graph, file or command line that did not pass the checks.
-const EXIT_INVALID: i32 = 2;
+pub(crate) const EXIT_INVALID: i32 = 2;
 
 #[derive(Parser)]
 #[command(
@@ -32,35 +32,38 @@ struct Cli {
     command: Command,
 }
 
-#[derive(clap::Args)]
-struct GraphArgs {
+#[derive(clap::Args, Clone)]
+pub(crate) struct GraphArgs {
     /// The graph file (YAML, or RON with a `.ron` extension).
-    graph: PathBuf,
+    pub graph: PathBuf,
     /// Override a parameter: `node.param=value` (`source.` and `train.` for the sources).
     #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
-    set: Vec<String>,
+    pub set: Vec<String>,
     /// Read frames from a file or a folder of frames instead of the graph's source.
     #[arg(long, value_name = "PATH")]
-    input: Option<PathBuf>,
+    pub input: Option<PathBuf>,
     /// Ground truth folder (`NAME.gt.pcd`, `NAME.gt.json`, mirroring the input's sub-folders).
     #[arg(long, value_name = "DIR")]
-    truth: Option<PathBuf>,
+    pub truth: Option<PathBuf>,
 }
 
-#[derive(clap::Args)]
-struct ExecArgs {
+#[derive(clap::Args, Clone)]
+pub(crate) struct ExecArgs {
     /// Write results and `summary.json` into this folder.
     #[arg(long, value_name = "DIR")]
-    out: Option<PathBuf>,
+    pub out: Option<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long, value_name = "N")]
-    threads: Option<usize>,
+    pub threads: Option<usize>,
     /// Print count, mean, p50 and p95 time per node.
     #[arg(long)]
-    profile: bool,
+    pub profile: bool,
     /// Write every frame's value of a port to DIR (`--dump crop.cloud DIR`), as PCD.
     #[arg(long, num_args = 2, value_names = ["NODE.PORT", "DIR"])]
-    dump: Vec<String>,
+    pub dump: Vec<String>,
+    /// Where learners keep their models by default.
+    #[arg(long, value_name = "DIR", default_value = "models")]
+    pub models: PathBuf,
 }
 
 #[derive(Subcommand)]
@@ -78,6 +81,45 @@ enum Command {
         graph: GraphArgs,
         #[command(flatten)]
         exec: ExecArgs,
+    },
+    /// Train and test the graph with one node swapped per variant, over several trials,
+    /// and report the scores side by side with Mann–Whitney U tests.
+    Compare {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// `NAME=NODE:PLUGIN[,param=value...]` (the `compare:` section of the file otherwise).
+        #[arg(long = "variant", value_name = "NAME=NODE:PLUGIN[,K=V...]")]
+        variants: Vec<String>,
+        /// Trials per variant; each reseeds training only.
+        #[arg(long)]
+        trials: Option<usize>,
+        /// Results folder (default `out/compare-<graph>`).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long, value_name = "N")]
+        threads: Option<usize>,
+    },
+    /// Run the graph at every point of a parameter grid on the same frames and tabulate
+    /// the evaluators' scores.
+    Sweep {
+        #[command(flatten)]
+        graph: GraphArgs,
+        /// `NODE.PARAM=V1,V2,...` (the `sweep:` section of the file otherwise).
+        #[arg(long = "grid", value_name = "NODE.PARAM=V1,V2,...")]
+        grid: Vec<String>,
+        /// Pair the grids' values up instead of taking every combination.
+        #[arg(long)]
+        zip: bool,
+        /// Results folder (default `out/sweep-<graph>`).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long, value_name = "N")]
+        threads: Option<usize>,
+        /// Where learners keep their models by default.
+        #[arg(long, value_name = "DIR", default_value = "models")]
+        models: PathBuf,
     },
     /// Describe point-cloud files: format, fields, points, layout, bounds, viewpoint.
     Info {
@@ -173,6 +215,21 @@ pub fn main_with(registry: Registry) -> i32 {
     match cli.command {
         Command::Run { graph, exec } => cmd_run(&registry, &graph, exec, Mode::Run),
         Command::Train { graph, exec } => cmd_run(&registry, &graph, exec, Mode::Train),
+        Command::Compare {
+            graph,
+            variants,
+            trials,
+            out,
+            threads,
+        } => crate::compare::cmd_compare(&registry, &graph, &variants, trials, out, threads),
+        Command::Sweep {
+            graph,
+            grid,
+            zip,
+            out,
+            threads,
+            models,
+        } => crate::sweep::cmd_sweep(&registry, &graph, &grid, zip, out, threads, models),
         Command::Info { files, json } => crate::files::cmd_info(&files, json),
         Command::Sim {
             kind,
@@ -224,12 +281,42 @@ pub fn main_with(registry: Registry) -> i32 {
 }
 
 /// Loads, overrides and checks a graph; prints the report and returns the exit status on failure.
-fn load_checked(registry: &Registry, args: &GraphArgs, mode: Mode) -> Result<CheckedGraph, i32> {
+pub(crate) fn load_checked(
+    registry: &Registry,
+    args: &GraphArgs,
+    mode: Mode,
+) -> Result<CheckedGraph, i32> {
+    load_swapped(registry, args, mode, &[])
+}
+
+/// [`load_checked`] with the plugins of some nodes replaced first (`(node, plugin)`; the
+/// node's parameters are cleared, `--set` gives the new plugin's).
+pub(crate) fn load_swapped(
+    registry: &Registry,
+    args: &GraphArgs,
+    mode: Mode,
+    swaps: &[(String, String)],
+) -> Result<CheckedGraph, i32> {
     let fail = |r: Report| {
         eprintln!("{r}");
         EXIT_INVALID
     };
     let mut spec = spec::load(&args.graph).map_err(fail)?;
+    for (node, plugin) in swaps {
+        let Some(n) = spec.nodes.iter_mut().find(|n| &n.id == node) else {
+            let ids: Vec<&str> = spec.nodes.iter().map(|n| n.id.as_str()).collect();
+            eprintln!(
+                "error: {}: no node `{node}` to swap; the nodes are: {}",
+                args.graph.display(),
+                ids.join(", ")
+            );
+            return Err(EXIT_INVALID);
+        };
+        if &n.plugin != plugin {
+            n.plugin = plugin.clone();
+            n.params = SValue::new(SKind::Map(Vec::new()));
+        }
+    }
     let mut report = Report::default();
     for s in &args.set {
         if let Err(d) = spec.set(s) {
@@ -339,62 +426,147 @@ fn taps(graph: &CheckedGraph, dump: &[String]) -> Result<Vec<Tap>, String> {
 }
 
 fn cmd_run(registry: &Registry, args: &GraphArgs, exec: ExecArgs, mode: Mode) -> i32 {
-    let ExecArgs {
-        out,
-        threads,
-        profile,
-        dump,
-    } = exec;
     let graph = match load_checked(registry, args, mode) {
         Ok(g) => g,
         Err(code) => return code,
     };
-    let taps = match taps(&graph, &dump) {
+    let taps = match taps(&graph, &exec.dump) {
         Ok(t) => t,
         Err(e) => {
             eprintln!("error: {e}");
             return EXIT_INVALID;
         }
     };
-    let threads =
-        threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let opts = RunOptions {
+        threads: threads_or_all(exec.threads),
+        out_dir: exec.out.clone(),
+        progress: None,
+        taps,
+        models_dir: exec.models.clone(),
+        trial: 0,
+    };
+    if mode == Mode::Run
+        && let Err(code) = train_missing(registry, args, &graph, &opts)
+    {
+        return code;
+    }
+    match execute(registry, &graph, opts) {
+        Ok((summary, secs)) => {
+            print_summary(&summary, secs, exec.profile);
+            if let Some(dir) = exec.out {
+                eprintln!("flow: results in {}", dir.display());
+            }
+            0
+        }
+        Err(code) => code,
+    }
+}
+
+/// The thread count asked for, or every core.
+pub(crate) fn threads_or_all(threads: Option<usize>) -> usize {
+    threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// Trains the graph on its `train` source when a learner's model is missing (`flow run`
+/// on a fresh clone); says so on stderr.
+pub(crate) fn train_missing(
+    registry: &Registry,
+    args: &GraphArgs,
+    graph: &CheckedGraph,
+    opts: &RunOptions,
+) -> Result<(), i32> {
+    let missing = flow_core::runtime::missing_models(graph, registry, opts);
+    if missing.is_empty() {
+        return Ok(());
+    }
+    for (id, path) in &missing {
+        eprintln!(
+            "flow: node `{id}` has no model at {}: training it first",
+            path.display()
+        );
+    }
+    if graph.spec.train.is_none() {
+        eprintln!(
+            "error: {}: the graph has no `train` source to train node `{}` from; add `train: {{plugin: ..., params: {{...}}}}` or give the node a model file",
+            args.graph.display(),
+            missing[0].0
+        );
+        return Err(EXIT_INVALID);
+    }
+    let (summary, secs) = train(registry, args, &[], opts)?;
+    eprintln!("flow: trained on {} frames in {secs:.1} s", summary.frames);
+    for (id, _) in &missing {
+        if let Some(m) = summary.metrics.get(id) {
+            eprintln!(
+                "flow: {id}: {}",
+                serde_json::to_string(m).unwrap_or_default()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// `flow train` of `args`'s graph (its own `train` source, never `--input`) with these
+/// plugin swaps, the threads, models folder and trial of `opts`.
+pub(crate) fn train(
+    registry: &Registry,
+    args: &GraphArgs,
+    swaps: &[(String, String)],
+    opts: &RunOptions,
+) -> Result<(RunSummary, f64), i32> {
+    let train_args = GraphArgs {
+        input: None,
+        truth: None,
+        ..args.clone()
+    };
+    let graph = load_swapped(registry, &train_args, Mode::Train, swaps)?;
+    let train_opts = RunOptions {
+        threads: opts.threads,
+        out_dir: None,
+        progress: None,
+        taps: Vec::new(),
+        models_dir: opts.models_dir.clone(),
+        trial: opts.trial,
+    };
+    execute(registry, &graph, train_opts)
+}
+
+/// Runs a checked graph with a header line and a progress bar; the summary and seconds
+/// taken, or the exit status after printing the error.
+pub(crate) fn execute(
+    registry: &Registry,
+    graph: &CheckedGraph,
+    mut opts: RunOptions,
+) -> Result<(RunSummary, f64), i32> {
     let bar = progress_bar();
-    let progress = bar.clone().map(|b| {
+    opts.progress = bar.clone().map(|b| {
         Arc::new(move |done: usize, total: usize| {
             b.set_length(total as u64);
             b.set_position(done as u64);
         }) as Arc<flow_core::runtime::ProgressFn>
     });
-    eprintln!(
-        "flow: graph `{}` · source {} · seed {} · {} threads",
-        graph.spec.name, graph.source.plugin, graph.spec.seed, threads
-    );
-    let opts = RunOptions {
-        threads,
-        out_dir: out.clone(),
-        progress,
-        taps,
+    let verb = match graph.mode {
+        Mode::Run => "run",
+        Mode::Train => "train",
     };
+    eprintln!(
+        "flow {verb}: graph `{}` · source {} · seed {} · {} threads",
+        graph.spec.name, graph.source.plugin, graph.spec.seed, opts.threads
+    );
     let t = Instant::now();
-    let result = run(&graph, registry, &opts);
+    let result = run(graph, registry, &opts);
     if let Some(b) = bar {
         b.finish_and_clear();
     }
     match result {
-        Ok(summary) => {
-            print_summary(&summary, t.elapsed().as_secs_f64(), profile);
-            if let Some(dir) = out {
-                eprintln!("flow: results in {}", dir.display());
-            }
-            0
-        }
+        Ok(summary) => Ok((summary, t.elapsed().as_secs_f64())),
         Err(e @ RunError::Setup(_)) => {
             eprintln!("{e}");
-            EXIT_INVALID
+            Err(EXIT_INVALID)
         }
         Err(e) => {
             eprintln!("{e}");
-            EXIT_FAILED
+            Err(EXIT_FAILED)
         }
     }
 }
@@ -422,7 +594,7 @@ fn num(x: f64) -> String {
     }
 }
 
-fn print_summary(s: &RunSummary, secs: f64, profile: bool) {
+pub(crate) fn print_summary(s: &RunSummary, secs: f64, profile: bool) {
     println!(
         "{} frames in {:.2} s ({} threads)",
         s.frames, secs, s.threads

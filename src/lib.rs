@@ -9,8 +9,12 @@
 
 mod bench;
 mod cli;
+mod compare;
+mod experiment;
 mod files;
 mod sim;
+mod stats;
+mod sweep;
 
 pub use cli::main_with;
 pub use flow_core::registry::Registry;

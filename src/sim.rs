@@ -50,7 +50,23 @@ fn write_frame(dir: &Path, name: &str, frame: &SourceFrame, classes: &Json) -> R
         .map_err(|e| e.to_string())?;
     }
     if let Some(t) = &frame.truth {
-        let j = json!({"frame": name, "classes": classes, "objects": t.objects});
+        // Each object also gets its visible point count (`points`, as in objects.json).
+        let mut objects = serde_json::to_value(&t.objects).map_err(|e| e.to_string())?;
+        if let (Some(list), Some(inst)) = (objects.as_array_mut(), &t.instance) {
+            for o in list {
+                let id = o.get("id").and_then(Json::as_i64).unwrap_or(-1);
+                let n = inst.iter().filter(|&&i| i64::from(i) == id).count();
+                if let Some(m) = o.as_object_mut() {
+                    m.insert("points".into(), json!(n));
+                }
+            }
+        }
+        let j = json!({
+            "frame": name,
+            "classes": classes,
+            "viewpoint": frame.cloud.viewpoint,
+            "objects": objects,
+        });
         let path = dir.join(format!("{name}.gt.json"));
         let text = serde_json::to_string_pretty(&j).map_err(|e| e.to_string())?;
         write_atomic(&path, text.as_bytes())
@@ -79,7 +95,13 @@ pub fn cmd_sim(
     };
     let mut params = serde_json::Map::new();
     if let Some(n) = frames {
-        params.insert("scenes".into(), json!(n));
+        // Simulators count their output as `scenes` (one frame each) or `frames`.
+        let key = if info.params.iter().any(|p| p.name == "scenes") {
+            "scenes"
+        } else {
+            "frames"
+        };
+        params.insert(key.into(), json!(n));
     }
     for s in set {
         let Some((k, v)) = s.split_once('=') else {
@@ -99,6 +121,8 @@ pub fn cmd_sim(
         seed: node_seed(seed, "source"),
         mode: Mode::Run,
         out_dir: Some(out),
+        upstream: &serde_json::Value::Null,
+        models_dir: Path::new("models"),
     };
     let source = match registry.open_source(&name, Json::Object(params), &ctx) {
         Ok(s) => s,

@@ -66,6 +66,42 @@ pub struct CheckedGraph {
     pub slots: usize,
 }
 
+impl CheckedGraph {
+    /// Node `id` and the nodes it depends on, transitively, as `{id: {plugin, params}}`
+    /// (sources excluded): the recipe a learner's model header records.
+    pub fn upstream(&self, id: &str) -> Json {
+        let mut needed = vec![false; self.nodes.len()];
+        if let Some(k) = self.nodes.iter().position(|n| n.id == id) {
+            needed[k] = true;
+        }
+        let producer = |slot: usize| {
+            self.nodes
+                .iter()
+                .position(|n| n.outputs.iter().any(|(_, _, s)| *s == slot))
+        };
+        let Some(start) = self.nodes.iter().position(|n| n.id == id) else {
+            return Json::Object(Default::default());
+        };
+        let mut stack = vec![start];
+        while let Some(k) = stack.pop() {
+            for slot in self.nodes[k].inputs.iter().filter_map(|(_, s)| *s) {
+                if let Some(p) = producer(slot).filter(|&p| !needed[p]) {
+                    needed[p] = true;
+                    stack.push(p);
+                }
+            }
+        }
+        let mut map = serde_json::Map::new();
+        for (n, _) in self.nodes.iter().zip(&needed).filter(|(_, k)| **k) {
+            map.insert(
+                n.id.clone(),
+                serde_json::json!({"plugin": n.plugin, "params": n.params}),
+            );
+        }
+        Json::Object(map)
+    }
+}
+
 struct Ctx<'a> {
     spec: &'a GraphSpec,
     registry: &'a Registry,

@@ -8,6 +8,7 @@ pub mod check;
 pub mod cloud;
 pub mod diag;
 pub mod fsutil;
+pub mod learn;
 pub mod objects;
 pub mod params;
 pub mod plugin;

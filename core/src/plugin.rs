@@ -5,7 +5,7 @@
 //! runtime may then run it on many frames at once. One that keeps state returns
 //! [`BuiltNode::Stateful`] and sees the frames of a sequence strictly in order.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use schemars::JsonSchema;
@@ -74,6 +74,12 @@ pub struct BuildContext<'a> {
     pub mode: Mode,
     /// The run's output folder (`--out`), if any.
     pub out_dir: Option<&'a Path>,
+    /// This node and the nodes upstream of it, as `{id: {plugin, params}}` (sources
+    /// excluded): what a learner records in its model header, so a model trained with
+    /// other settings is caught at load time. `null` outside a graph.
+    pub upstream: &'a serde_json::Value,
+    /// Where learners keep models by default (`models` under the working directory).
+    pub models_dir: &'a Path,
 }
 
 /// What a node knows about the frame it processes.
@@ -93,6 +99,8 @@ pub struct FrameContext<'a> {
     pub seed: u64,
     /// Ground truth riding with the frame.
     pub truth: Option<&'a Truth>,
+    /// The cloud as the source produced it; per-point ground truth indexes it.
+    pub source: Option<&'a Arc<PointCloud>>,
     /// The graph's class names.
     pub classes: &'a [String],
     /// The run's output folder (`--out`), if any.
@@ -311,6 +319,12 @@ pub trait Plugin: Send + Sync + 'static {
     }
     /// Builds a node; an error here is a configuration error (missing model file, ...).
     fn build(&self, params: Self::Params, ctx: &BuildContext) -> Result<BuiltNode, String>;
+
+    /// For a learner: the model file this node loads in run mode and writes in train mode.
+    /// `flow run` trains the graph first when a learner's file is missing.
+    fn model_path(&self, _params: &Self::Params, _ctx: &BuildContext) -> Option<PathBuf> {
+        None
+    }
 }
 
 /// One frame of a source, before it is loaded.

@@ -79,6 +79,8 @@ pub(crate) trait Erased: Send + Sync {
     fn validate(&self, params: Json) -> Result<(), Vec<(Option<String>, String)>>;
     fn build(&self, params: Json, ctx: &BuildContext) -> Result<BuiltNode, String>;
     fn open(&self, params: Json, ctx: &BuildContext) -> Result<Box<dyn FrameSource>, String>;
+    /// A learner's model file (see [`Plugin::model_path`]).
+    fn model_path(&self, params: Json, ctx: &BuildContext) -> Option<std::path::PathBuf>;
 }
 
 fn parse<P: Params>(params: Json) -> Result<P, Vec<(Option<String>, String)>> {
@@ -125,6 +127,10 @@ impl<T: Plugin> Erased for NodeEntry<T> {
         let p = parse::<T::Params>(params).map_err(flatten)?;
         self.plugin.build(p, ctx)
     }
+    fn model_path(&self, params: Json, ctx: &BuildContext) -> Option<std::path::PathBuf> {
+        let p = parse::<T::Params>(params).ok()?;
+        self.plugin.model_path(&p, ctx)
+    }
     fn open(&self, _: Json, _: &BuildContext) -> Result<Box<dyn FrameSource>, String> {
         Err(format!(
             "`{}` is a node plugin, not a source",
@@ -158,6 +164,9 @@ impl<T: Source> Erased for SourceEntry<T> {
     fn open(&self, params: Json, ctx: &BuildContext) -> Result<Box<dyn FrameSource>, String> {
         let p = parse::<T::Params>(params).map_err(flatten)?;
         self.source.open(p, ctx)
+    }
+    fn model_path(&self, _: Json, _: &BuildContext) -> Option<std::path::PathBuf> {
+        None
     }
 }
 

@@ -54,6 +54,11 @@ pub struct RunOptions {
     pub progress: Option<Arc<ProgressFn>>,
     /// Ports whose values are handed to sinks.
     pub taps: Vec<Tap>,
+    /// Where learners keep models by default (`models`, under the working directory).
+    pub models_dir: PathBuf,
+    /// Trial number: a trial other than 0 reseeds every node's build seed (the learners'
+    /// training), leaving frames and per-frame seeds as they are (`flow compare`).
+    pub trial: u64,
 }
 
 impl Default for RunOptions {
@@ -63,6 +68,8 @@ impl Default for RunOptions {
             out_dir: None,
             progress: None,
             taps: Vec::new(),
+            models_dir: PathBuf::from("models"),
+            trial: 0,
         }
     }
 }
@@ -200,6 +207,52 @@ struct FrameState {
     notes: Vec<Metrics>,
 }
 
+/// The context a node (or the source) of `graph` is built with.
+fn build_context<'b>(
+    graph: &'b CheckedGraph,
+    opts: &'b RunOptions,
+    id: &'b str,
+    upstream: &'b Json,
+) -> BuildContext<'b> {
+    let spec = &graph.spec;
+    let seed = match opts.trial {
+        0 => node_seed(spec.seed, id),
+        t => node_seed(spec.seed, &format!("{id}#trial{t}")),
+    };
+    BuildContext {
+        node_id: id,
+        graph_name: &spec.name,
+        graph_dir: &spec.dir,
+        classes: &spec.classes,
+        seed,
+        mode: graph.mode,
+        out_dir: opts.out_dir.as_deref(),
+        upstream,
+        models_dir: &opts.models_dir,
+    }
+}
+
+/// The learners of a run-mode graph whose model file is missing: `(node id, path)`.
+/// `flow run` trains the graph first when this is not empty.
+pub fn missing_models(
+    graph: &CheckedGraph,
+    registry: &Registry,
+    opts: &RunOptions,
+) -> Vec<(String, std::path::PathBuf)> {
+    graph
+        .nodes
+        .iter()
+        .filter_map(|n| {
+            let upstream = graph.upstream(&n.id);
+            let ctx = build_context(graph, opts, &n.id, &upstream);
+            let path = registry
+                .get(&n.plugin)?
+                .model_path(n.params.clone(), &ctx)?;
+            (!path.exists()).then(|| (n.id.clone(), path))
+        })
+        .collect()
+}
+
 /// Runs a checked graph to the end of its source.
 pub fn run(
     graph: &CheckedGraph,
@@ -237,15 +290,9 @@ impl<'a> Runner<'a> {
     ) -> Result<Self, RunError> {
         let spec = &graph.spec;
         let mut report = Report::default();
-        let ctx = |id: &'a str| BuildContext {
-            node_id: id,
-            graph_name: &spec.name,
-            graph_dir: &spec.dir,
-            classes: &spec.classes,
-            seed: node_seed(spec.seed, id),
-            mode: graph.mode,
-            out_dir: opts.out_dir.as_deref(),
-        };
+        let none = Json::Null;
+        let upstream: Vec<Json> = graph.nodes.iter().map(|n| graph.upstream(&n.id)).collect();
+        let ctx = |id: &'a str, upstream| build_context(graph, opts, id, upstream);
         let (source_id, source_loc) = match graph.mode {
             Mode::Run => (SOURCE_ID, spec.source.loc),
             Mode::Train => (
@@ -256,7 +303,7 @@ impl<'a> Runner<'a> {
         let source = registry
             .get(&graph.source.plugin)
             .ok_or_else(|| format!("unknown source `{}`", graph.source.plugin))
-            .and_then(|e| e.open(graph.source.params.clone(), &ctx(source_id)));
+            .and_then(|e| e.open(graph.source.params.clone(), &ctx(source_id, &none)));
         let source = match source {
             Ok(s) => Some(s),
             Err(e) => {
@@ -271,11 +318,11 @@ impl<'a> Runner<'a> {
             }
         };
         let mut nodes = Vec::new();
-        for n in &graph.nodes {
+        for (n, up) in graph.nodes.iter().zip(&upstream) {
             let built = registry
                 .get(&n.plugin)
                 .ok_or_else(|| format!("unknown plugin `{}`", n.plugin))
-                .and_then(|e| e.build(n.params.clone(), &ctx(&n.id)));
+                .and_then(|e| e.build(n.params.clone(), &ctx(&n.id, up)));
             match built {
                 Ok(BuiltNode::Stateless(b)) => nodes.push(Exec::Stateless(b)),
                 Ok(BuiltNode::Stateful(b)) => nodes.push(Exec::Stateful(Mutex::new((b, None)))),
@@ -444,6 +491,10 @@ impl<'a> Runner<'a> {
             path: info.path.as_deref(),
             seed: frame_seed(spec.seed, &cn.id, st.index),
             truth: st.truth.as_deref(),
+            source: match st.slots.first() {
+                Some(Some(Value::Cloud(c))) => Some(c),
+                _ => None,
+            },
             classes: &spec.classes,
             out_dir: self.opts.out_dir.as_deref(),
             timings_ms: &st.timings,

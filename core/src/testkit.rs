@@ -28,6 +28,7 @@ pub fn register(r: &mut Registry) {
     r.add(Split);
     r.add(Join);
     r.add(Fail);
+    r.add(Learn);
 }
 
 /// Parameters of `test.frames`.
@@ -451,19 +452,166 @@ impl Node for FailNode {
     }
 }
 
+/// Parameters of `test.learn`.
+#[derive(Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LearnParams {
+    /// Model file; default under the models folder.
+    #[serde(default)]
+    pub model: Option<std::path::PathBuf>,
+    /// A setting that is part of the model (changing it needs a new one).
+    #[serde(default)]
+    pub level: u32,
+}
+
+impl Params for LearnParams {}
+
+/// `test.learn`: a learner with nothing to learn — in `flow train` it counts the frames
+/// and points it saw and saves them as its model; in `flow run` it loads that model
+/// (checking the header) and reports it. It exercises the engine's training path.
+pub struct Learn;
+
+#[derive(serde::Serialize, serde::Deserialize, Clone, Copy, Default)]
+struct LearnModel {
+    frames: usize,
+    points: usize,
+    seed: u64,
+}
+
+struct LearnNode {
+    training: bool,
+    path: std::path::PathBuf,
+    header: crate::learn::ModelHeader,
+    model: LearnModel,
+    seen: std::sync::Mutex<LearnModel>,
+}
+
+impl Plugin for Learn {
+    type Params = LearnParams;
+    fn name(&self) -> &'static str {
+        "test.learn"
+    }
+    fn doc(&self) -> &'static str {
+        "test helper: a learner that saves the frame and point counts it was trained on"
+    }
+    fn inputs(&self) -> Vec<PortSpec> {
+        cloud_in()
+    }
+    fn outputs(&self) -> Vec<PortSpec> {
+        cloud_out()
+    }
+    fn model_path(&self, p: &LearnParams, ctx: &BuildContext) -> Option<std::path::PathBuf> {
+        Some(crate::learn::model_path(ctx, p.model.as_deref(), "json"))
+    }
+    fn build(&self, p: LearnParams, ctx: &BuildContext) -> Result<BuiltNode, String> {
+        let path = crate::learn::model_path(ctx, p.model.as_deref(), "json");
+        let header = crate::learn::ModelHeader::expected(
+            "test.learn",
+            ctx,
+            Vec::new(),
+            serde_json::json!({"level": p.level}),
+        );
+        let training = ctx.mode == crate::plugin::Mode::Train;
+        let model = if training {
+            LearnModel {
+                seed: ctx.seed,
+                ..LearnModel::default()
+            }
+        } else {
+            crate::learn::load_json_model::<LearnModel>(&path, &header)?.1
+        };
+        Ok(BuiltNode::Stateless(Box::new(LearnNode {
+            training,
+            path,
+            header,
+            model,
+            seen: std::sync::Mutex::new(LearnModel::default()),
+        })))
+    }
+}
+
+impl Node for LearnNode {
+    fn process(&self, _: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
+        let cloud = inputs.cloud("cloud")?;
+        if let Ok(mut s) = self.seen.lock() {
+            s.frames += 1;
+            s.points += cloud.len();
+        }
+        Ok(Outputs::new()
+            .with("cloud", cloud.clone())
+            .note("objects", 1.0))
+    }
+
+    fn finish(&self, ctx: &FinishContext) -> NodeResult<Option<Metrics>> {
+        let seen = *self.seen.lock().map_err(|_| "poisoned")?;
+        let mut m = Metrics::new();
+        if self.training {
+            let model = LearnModel {
+                seed: self.model.seed,
+                ..seen
+            };
+            let mut header = self.header.clone();
+            header.trained.frames = ctx.frames;
+            crate::learn::save_json_model(&self.path, &header, &model)?;
+            m.insert("trained_frames".into(), serde_json::json!(seen.frames));
+        } else {
+            m.insert("model_frames".into(), serde_json::json!(self.model.frames));
+            m.insert("model_seed".into(), serde_json::json!(self.model.seed));
+        }
+        Ok(Some(m))
+    }
+}
+
+/// How a [`TestNode`] is built: what the runtime's contexts would say.
+#[derive(Clone, Debug)]
+pub struct TestOptions {
+    /// The graph's class names.
+    pub classes: Vec<String>,
+    /// Run or train.
+    pub mode: crate::plugin::Mode,
+    /// The graph's folder, and the run's output folder.
+    pub dir: std::path::PathBuf,
+    /// The canonical upstream description handed to the build (see [`BuildContext::upstream`]).
+    pub upstream: serde_json::Value,
+}
+
+impl Default for TestOptions {
+    fn default() -> Self {
+        TestOptions {
+            classes: Vec::new(),
+            mode: crate::plugin::Mode::Run,
+            dir: std::path::PathBuf::from("."),
+            upstream: serde_json::Value::Null,
+        }
+    }
+}
+
 /// A plugin's node built outside a graph, for the plugin's own unit tests: it is given
-/// the contexts the runtime would give (graph seed 1, no classes, no output folder).
+/// the contexts the runtime would give (graph seed 1; classes, mode and folder from
+/// [`TestOptions`]).
 pub struct TestNode {
     id: String,
     node: BuiltNode,
+    opts: TestOptions,
+    frames: usize,
 }
 
 impl TestNode {
-    /// Builds `plugin`'s node with id `id` from JSON parameters.
+    /// Builds `plugin`'s node with id `id` from JSON parameters, with default options.
     pub fn build<P: Plugin>(
         plugin: &P,
         id: &str,
         params: serde_json::Value,
+    ) -> Result<TestNode, String> {
+        TestNode::build_with(plugin, id, params, TestOptions::default())
+    }
+
+    /// Builds `plugin`'s node with id `id` from JSON parameters and these options.
+    pub fn build_with<P: Plugin>(
+        plugin: &P,
+        id: &str,
+        params: serde_json::Value,
+        opts: TestOptions,
     ) -> Result<TestNode, String> {
         let params: P::Params = serde_json::from_value(params).map_err(|e| e.to_string())?;
         let issues = params.validate();
@@ -473,16 +621,20 @@ impl TestNode {
         let ctx = BuildContext {
             node_id: id,
             graph_name: "test",
-            graph_dir: std::path::Path::new("."),
-            classes: &[],
+            graph_dir: &opts.dir,
+            classes: &opts.classes,
             seed: crate::seed::node_seed(1, id),
-            mode: crate::plugin::Mode::Run,
-            out_dir: None,
+            mode: opts.mode,
+            out_dir: Some(&opts.dir),
+            upstream: &opts.upstream,
+            models_dir: &opts.dir,
         };
         let node = plugin.build(params, &ctx)?;
         Ok(TestNode {
             id: id.to_string(),
             node,
+            opts,
+            frames: 0,
         })
     }
 
@@ -493,6 +645,27 @@ impl TestNode {
         truth: Option<&Truth>,
         inputs: &[(&'static str, &crate::value::Value)],
     ) -> NodeResult<Outputs> {
+        self.run_full(index, truth.map(|t| (t, None)), inputs)
+    }
+
+    /// Runs the node on frame `index` with ground truth `truth` of the source cloud
+    /// `source` (what the runtime hands a node downstream of a source with truth).
+    pub fn run_truth(
+        &mut self,
+        index: usize,
+        truth: &Truth,
+        source: &Arc<PointCloud>,
+        inputs: &[(&'static str, &crate::value::Value)],
+    ) -> NodeResult<Outputs> {
+        self.run_full(index, Some((truth, Some(source))), inputs)
+    }
+
+    fn run_full(
+        &mut self,
+        index: usize,
+        truth: Option<(&Truth, Option<&Arc<PointCloud>>)>,
+        inputs: &[(&'static str, &crate::value::Value)],
+    ) -> NodeResult<Outputs> {
         let name = format!("frame_{index:06}");
         let ctx = FrameContext {
             node_id: &self.id,
@@ -501,11 +674,13 @@ impl TestNode {
             sequence: "",
             path: None,
             seed: crate::seed::frame_seed(1, &self.id, index),
-            truth,
-            classes: &[],
-            out_dir: None,
+            truth: truth.map(|t| t.0),
+            source: truth.and_then(|t| t.1),
+            classes: &self.opts.classes,
+            out_dir: Some(&self.opts.dir),
             timings_ms: &[],
         };
+        self.frames += 1;
         let inputs = Inputs::new(inputs.iter().map(|(n, v)| (*n, Some(*v))).collect());
         match &mut self.node {
             BuiltNode::Stateless(n) => n.process(&ctx, &inputs),
@@ -516,6 +691,27 @@ impl TestNode {
     /// Runs the node on frame 0 with these inputs.
     pub fn run(&mut self, inputs: &[(&'static str, &crate::value::Value)]) -> NodeResult<Outputs> {
         self.run_frame(0, None, inputs)
+    }
+
+    /// Ends the stream: the node's `finish`, with the frame count seen so far.
+    pub fn finish(&mut self) -> NodeResult<Option<Metrics>> {
+        let ctx = FinishContext {
+            node_id: &self.id,
+            frames: self.frames,
+            classes: &self.opts.classes,
+            out_dir: Some(&self.opts.dir),
+        };
+        match &mut self.node {
+            BuiltNode::Stateless(n) => n.finish(&ctx),
+            BuiltNode::Stateful(n) => n.finish(&ctx),
+        }
+    }
+
+    /// Tells a stateful node that a new sequence starts.
+    pub fn reset(&mut self) {
+        if let BuiltNode::Stateful(n) = &mut self.node {
+            n.reset();
+        }
     }
 
     /// True when the plugin built a stateless node.

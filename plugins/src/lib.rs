@@ -6,6 +6,7 @@ pub mod cluster;
 pub mod describe;
 pub mod filter;
 pub mod geom;
+pub mod groundtruth;
 pub mod io;
 pub mod segment;
 pub mod sim;

@@ -197,6 +197,7 @@ pub(crate) mod testutil {
             path: None,
             seed,
             truth: None,
+            source: None,
             classes: &[],
             out_dir: None,
             timings_ms: &[],

@@ -65,6 +65,7 @@ impl Plugin for Results {
             dir,
             p,
             from_cli,
+            training: ctx.mode == Mode::Train,
         })))
     }
 }
@@ -74,6 +75,8 @@ struct ResultsNode {
     p: ResultsParams,
     /// `--out` given: the runtime writes `summary.json` itself.
     from_cli: bool,
+    /// `flow train`: results of training frames are not written.
+    training: bool,
 }
 
 /// `objects.json` of one frame.
@@ -152,6 +155,9 @@ pub fn labeled_cloud(objects: &Objects) -> PointCloud {
 impl Node for ResultsNode {
     fn process(&self, ctx: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
         let objects = inputs.objects("objects")?;
+        if self.training {
+            return Ok(Outputs::new().with("objects", objects.clone()));
+        }
         let dir = self.dir.join(ctx.sequence);
         let j = objects_json(
             ctx.name,
@@ -172,7 +178,7 @@ impl Node for ResultsNode {
     }
 
     fn after_run(&self, summary: &Json) -> NodeResult<()> {
-        if self.from_cli {
+        if self.from_cli || self.training {
             return Ok(());
         }
         let path = self.dir.join("summary.json");

@@ -1,0 +1,381 @@
+//! `flow compare`: the same graph with one node swapped per variant, each variant trained
+//! on the graph's `train` source and tested on its `source` over several trials.
+//!
+//! Every variant sees the same frames and the same upstream results (frames and
+//! per-frame seeds depend only on the graph seed); a trial reseeds the nodes' build
+//! seeds, which only learners use, and trains into its own models folder. The table
+//! gives the median and range over trials per variant; every pair of variants gets a
+//! two-sided Mann–Whitney U test per headline score.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use flow_core::plugin::Mode;
+use flow_core::registry::Registry;
+use flow_core::runtime::{RunOptions, RunSummary};
+use serde_json::{Value as Json, json};
+
+use crate::cli::{EXIT_INVALID, GraphArgs, execute, load_swapped, threads_or_all, train};
+use crate::experiment::{cell, headline_keys, scores, set_text, split_list, write_summary};
+use crate::stats::{mann_whitney, median, quantile};
+
+/// One variant: a name, the node it swaps, the plugin it puts there and its parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Variant {
+    /// Column name in the table.
+    pub name: String,
+    /// The node swapped.
+    pub node: String,
+    /// The plugin put there; `None` keeps the node's plugin.
+    pub plugin: Option<String>,
+    /// `param=value` pairs for the node.
+    pub sets: Vec<String>,
+}
+
+/// Parses `NAME=NODE:PLUGIN[,param=value...]` (an empty plugin keeps the node's).
+pub fn parse_variant(s: &str) -> Result<Variant, String> {
+    let bad = || format!("--variant `{s}`: expected NAME=NODE:PLUGIN[,param=value...]");
+    let (name, rest) = s.split_once('=').ok_or_else(bad)?;
+    let (node, rest) = rest.split_once(':').ok_or_else(bad)?;
+    let mut parts = split_list(rest).into_iter();
+    let plugin = parts.next().unwrap_or_default();
+    let sets: Vec<String> = parts.collect();
+    if name.is_empty() || node.is_empty() || sets.iter().any(|p| !p.contains('=')) {
+        return Err(bad());
+    }
+    Ok(Variant {
+        name: name.to_string(),
+        node: node.to_string(),
+        plugin: (!plugin.is_empty()).then_some(plugin),
+        sets,
+    })
+}
+
+/// Reads `compare: {trials: N, variants: {name: {node, plugin, params: {...}}}}`.
+pub fn from_section(section: &Json) -> Result<(Vec<Variant>, Option<usize>), String> {
+    let trials = section
+        .get("trials")
+        .map(|t| {
+            t.as_u64()
+                .map(|t| t as usize)
+                .ok_or("compare.trials: expected a whole number")
+        })
+        .transpose()?;
+    let Some(vars) = section.get("variants").and_then(Json::as_object) else {
+        return Err("compare.variants: expected a map of name → {node, plugin, params}".into());
+    };
+    let mut out = Vec::new();
+    for (name, v) in vars {
+        let node = v
+            .get("node")
+            .and_then(Json::as_str)
+            .ok_or_else(|| format!("compare.variants.{name}.node: expected a node id"))?;
+        let plugin = v.get("plugin").and_then(Json::as_str).map(str::to_string);
+        let mut sets = Vec::new();
+        if let Some(p) = v.get("params") {
+            let m = p
+                .as_object()
+                .ok_or_else(|| format!("compare.variants.{name}.params: expected a map"))?;
+            for (k, v) in m {
+                sets.push(format!("{k}={}", set_text(v)));
+            }
+        }
+        out.push(Variant {
+            name: name.clone(),
+            node: node.to_string(),
+            plugin,
+            sets,
+        });
+    }
+    Ok((out, trials))
+}
+
+/// One trial of one variant.
+struct Trial {
+    scores: BTreeMap<String, f64>,
+    metrics: Json,
+    train_s: f64,
+    infer_ms_per_object: f64,
+}
+
+/// Inference time per object of `node`: its total time over the objects it noted
+/// (`objects` per frame), or per frame when it notes none.
+fn per_object_ms(summary: &RunSummary, node: &str) -> f64 {
+    let Some(t) = summary.timings.get(node) else {
+        return f64::NAN;
+    };
+    let total_ms = t.mean_ms * t.count as f64;
+    let objects = summary
+        .frame_metrics
+        .get(node)
+        .and_then(|m| m.get("objects"))
+        .map(|n| n.mean * n.count as f64);
+    match objects {
+        Some(n) if n > 0.0 => total_ms / n,
+        _ => t.mean_ms,
+    }
+}
+
+/// `flow compare`.
+pub fn cmd_compare(
+    registry: &Registry,
+    args: &GraphArgs,
+    variants: &[String],
+    trials: Option<usize>,
+    out: Option<PathBuf>,
+    threads: Option<usize>,
+) -> i32 {
+    let spec = match flow_core::spec::load(&args.graph) {
+        Ok(s) => s,
+        Err(r) => {
+            eprintln!("{r}");
+            return EXIT_INVALID;
+        }
+    };
+    let parsed = if variants.is_empty() {
+        match spec.sections.get("compare") {
+            Some(sec) => from_section(&sec.to_json()),
+            None => Err(format!(
+                "{}: no --variant given and the graph has no `compare:` section",
+                args.graph.display()
+            )),
+        }
+    } else {
+        variants
+            .iter()
+            .map(|v| parse_variant(v))
+            .collect::<Result<Vec<_>, _>>()
+            .map(|v| (v, None))
+    };
+    let (variants, file_trials) = match parsed {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return EXIT_INVALID;
+        }
+    };
+    if variants.len() < 2 {
+        eprintln!("error: flow compare needs at least two variants");
+        return EXIT_INVALID;
+    }
+    let trials = trials.or(file_trials).unwrap_or(5).max(1);
+    let out = out.unwrap_or_else(|| PathBuf::from(format!("out/compare-{}", spec.name)));
+    let threads = threads_or_all(threads);
+    let mut results: Vec<Vec<Trial>> = variants.iter().map(|_| Vec::new()).collect();
+    for t in 0..trials {
+        for (v, res) in variants.iter().zip(results.iter_mut()) {
+            eprintln!(
+                "flow compare: variant `{}`, trial {}/{trials}",
+                v.name,
+                t + 1
+            );
+            match run_trial(registry, args, v, t, &out, threads) {
+                Ok(r) => res.push(r),
+                Err(code) => return code,
+            }
+        }
+    }
+    let report = report(&spec.name, &variants, &results, trials);
+    print_table(&variants, &results, &report);
+    match write_summary(&out, &report) {
+        Ok(()) => {
+            eprintln!("flow compare: results in {}", out.display());
+            0
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            crate::cli::EXIT_FAILED
+        }
+    }
+}
+
+fn run_trial(
+    registry: &Registry,
+    args: &GraphArgs,
+    v: &Variant,
+    trial: usize,
+    out: &std::path::Path,
+    threads: usize,
+) -> Result<Trial, i32> {
+    let mut vargs = args.clone();
+    vargs
+        .set
+        .extend(v.sets.iter().map(|s| format!("{}.{s}", v.node)));
+    let swaps: Vec<(String, String)> = v
+        .plugin
+        .iter()
+        .map(|p| (v.node.clone(), p.clone()))
+        .collect();
+    let dir = out.join(&v.name).join(format!("trial{trial}"));
+    let opts = RunOptions {
+        threads,
+        out_dir: Some(dir.join("results")),
+        progress: None,
+        taps: Vec::new(),
+        models_dir: dir.join("models"),
+        trial: trial as u64,
+    };
+    let graph = load_swapped(registry, &vargs, Mode::Run, &swaps)?;
+    let (_, train_s) = train(registry, &vargs, &swaps, &opts)?;
+    let (summary, _) = execute(registry, &graph, opts)?;
+    Ok(Trial {
+        scores: scores(&graph, &summary),
+        metrics: json!(summary.metrics),
+        train_s,
+        infer_ms_per_object: per_object_ms(&summary, &v.node),
+    })
+}
+
+/// The score keys every variant has, headline ones first.
+fn shown_keys(results: &[Vec<Trial>]) -> Vec<String> {
+    let mut common: Option<Vec<String>> = None;
+    for r in results.iter().flatten() {
+        let keys: Vec<String> = r.scores.keys().cloned().collect();
+        common = Some(match common {
+            None => keys,
+            Some(c) => c.into_iter().filter(|k| keys.contains(k)).collect(),
+        });
+    }
+    let common = common.unwrap_or_default();
+    let refs: Vec<&String> = common.iter().collect();
+    headline_keys(&refs, 6)
+}
+
+fn spread(x: &[f64]) -> Json {
+    json!({
+        "median": median(x),
+        "q25": quantile(x, 0.25),
+        "q75": quantile(x, 0.75),
+        "min": quantile(x, 0.0),
+        "max": quantile(x, 1.0),
+        "trials": x,
+    })
+}
+
+fn report(graph: &str, variants: &[Variant], results: &[Vec<Trial>], trials: usize) -> Json {
+    let keys = shown_keys(results);
+    let mut vars = serde_json::Map::new();
+    for (v, res) in variants.iter().zip(results) {
+        let mut stats = serde_json::Map::new();
+        let all: std::collections::BTreeSet<&String> =
+            res.iter().flat_map(|r| r.scores.keys()).collect();
+        for k in all {
+            let x: Vec<f64> = res
+                .iter()
+                .filter_map(|r| r.scores.get(k).copied())
+                .collect();
+            stats.insert(k.clone(), spread(&x));
+        }
+        let train: Vec<f64> = res.iter().map(|r| r.train_s).collect();
+        let infer: Vec<f64> = res.iter().map(|r| r.infer_ms_per_object).collect();
+        vars.insert(
+            v.name.clone(),
+            json!({
+                "node": v.node,
+                "plugin": v.plugin,
+                "params": v.sets,
+                "scores": stats,
+                "train_s": spread(&train),
+                "inference_ms_per_object": spread(&infer),
+                "metrics_per_trial": res.iter().map(|r| r.metrics.clone()).collect::<Vec<_>>(),
+            }),
+        );
+    }
+    let mut tests = Vec::new();
+    for i in 0..variants.len() {
+        for j in i + 1..variants.len() {
+            for k in &keys {
+                let a: Vec<f64> = results[i]
+                    .iter()
+                    .filter_map(|r| r.scores.get(k).copied())
+                    .collect();
+                let b: Vec<f64> = results[j]
+                    .iter()
+                    .filter_map(|r| r.scores.get(k).copied())
+                    .collect();
+                if let Some(t) = mann_whitney(&a, &b) {
+                    tests.push(json!({
+                        "a": variants[i].name, "b": variants[j].name, "score": k,
+                        "u": t.u, "p": t.p, "exact": t.exact,
+                    }));
+                }
+            }
+        }
+    }
+    json!({"compare": {"graph": graph, "trials": trials, "scores": keys, "variants": vars, "mann_whitney": tests}})
+}
+
+fn print_table(variants: &[Variant], results: &[Vec<Trial>], report: &Json) {
+    let keys = shown_keys(results);
+    let short = |k: &str| k.split_once('.').map_or(k, |(_, r)| r).to_string();
+    let mut head = format!("{:<14}", "variant");
+    for k in &keys {
+        head += &format!(" {:>24}", short(k));
+    }
+    head += &format!(" {:>14} {:>16}", "train s", "infer ms/object");
+    println!("median (min–max) over trials\n{head}");
+    for (v, res) in variants.iter().zip(results) {
+        let mut line = format!("{:<14}", v.name);
+        for k in &keys {
+            let x: Vec<f64> = res
+                .iter()
+                .filter_map(|r| r.scores.get(k).copied())
+                .collect();
+            let s = format!(
+                "{} ({}–{})",
+                cell(median(&x)),
+                cell(quantile(&x, 0.0)),
+                cell(quantile(&x, 1.0))
+            );
+            line += &format!(" {s:>24}");
+        }
+        let train: Vec<f64> = res.iter().map(|r| r.train_s).collect();
+        let infer: Vec<f64> = res.iter().map(|r| r.infer_ms_per_object).collect();
+        line += &format!(" {:>14} {:>16}", cell(median(&train)), cell(median(&infer)));
+        println!("{line}");
+    }
+    if let Some(tests) = report["compare"]["mann_whitney"].as_array() {
+        println!("Mann–Whitney U (two-sided)");
+        for t in tests {
+            println!(
+                "  {} vs {} on {}: U = {}, p = {:.4}{}",
+                t["a"].as_str().unwrap_or_default(),
+                t["b"].as_str().unwrap_or_default(),
+                short(t["score"].as_str().unwrap_or_default()),
+                t["u"],
+                t["p"].as_f64().unwrap_or(f64::NAN),
+                if t["exact"].as_bool() == Some(true) {
+                    " (exact)"
+                } else {
+                    ""
+                }
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn variants_parse_from_the_command_line_and_the_file() {
+        let v = parse_variant("pn=classify:classify.pointnet,points=400,axes=[0,1]").unwrap();
+        assert_eq!(v.name, "pn");
+        assert_eq!(v.node, "classify");
+        assert_eq!(v.plugin.as_deref(), Some("classify.pointnet"));
+        assert_eq!(v.sets, ["points=400", "axes=[0,1]"]);
+        let keep = parse_variant("deep=classify:,max_depth=4").unwrap();
+        assert_eq!(keep.plugin, None);
+        assert!(parse_variant("rf").is_err());
+        assert!(parse_variant("rf=classify:x,novalue").is_err());
+        let (vs, trials) = from_section(&json!({"trials": 3, "variants": {
+            "rf": {"node": "classify", "plugin": "classify.random_forest", "params": {"n_trees": 50}},
+            "db": {"node": "classify", "plugin": "classify.knn_database"}}}))
+        .unwrap();
+        assert_eq!(trials, Some(3));
+        assert_eq!(vs.len(), 2);
+        assert_eq!(vs[1].sets, ["n_trees=50"]);
+        assert!(from_section(&json!({"variants": 3})).is_err());
+    }
+}

@@ -1,0 +1,162 @@
+//! What `flow compare` and `flow sweep` share: reading the scores of a run, choosing the
+//! columns of a table, splitting list arguments, and writing the result file.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use flow_core::check::CheckedGraph;
+use flow_core::runtime::RunSummary;
+use serde_json::Value as Json;
+
+/// The numbers the evaluators (`evaluate.*` nodes) reported, flattened to
+/// `node.key.subkey` (arrays left out: confusion matrices stay in the JSON).
+pub fn scores(graph: &CheckedGraph, summary: &RunSummary) -> BTreeMap<String, f64> {
+    let mut out = BTreeMap::new();
+    for n in graph
+        .nodes
+        .iter()
+        .filter(|n| n.plugin.starts_with("evaluate."))
+    {
+        if let Some(m) = summary.metrics.get(&n.id) {
+            flatten(&n.id, m, &mut out);
+        }
+    }
+    out
+}
+
+fn flatten(prefix: &str, v: &Json, out: &mut BTreeMap<String, f64>) {
+    match v {
+        Json::Number(x) => {
+            if let Some(x) = x.as_f64() {
+                out.insert(prefix.to_string(), x);
+            }
+        }
+        Json::Object(m) => {
+            for (k, v) in m {
+                flatten(&format!("{prefix}.{k}"), v, out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// The score keys worth a column: accuracy, macro precision/recall/F1 and per-class F1
+/// when present, else the evaluators' top-level numbers; at most `max`.
+pub fn headline_keys(keys: &[&String], max: usize) -> Vec<String> {
+    let rank = |k: &str| -> Option<usize> {
+        let last = k.rsplit('.').next().unwrap_or(k);
+        let depth = k.matches('.').count();
+        match last {
+            "accuracy" if depth == 1 => Some(0),
+            "macro_f1" | "f1" if depth == 1 => Some(1),
+            "macro_precision" | "precision" if depth == 1 => Some(2),
+            "macro_recall" | "recall" if depth == 1 => Some(3),
+            "mean_iou" | "clustering_accuracy" | "ari" | "iou" if depth == 1 => Some(4),
+            "f1" => Some(5),
+            _ if depth == 1 => Some(6),
+            _ => None,
+        }
+    };
+    let mut ranked: Vec<(usize, &String)> = keys
+        .iter()
+        .filter_map(|k| rank(k).map(|r| (r, *k)))
+        .collect();
+    ranked.sort();
+    ranked
+        .into_iter()
+        .take(max)
+        .map(|(_, k)| k.clone())
+        .collect()
+}
+
+/// Splits `a,b,[c,d]` at the commas outside brackets and quotes.
+pub fn split_list(s: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut depth = 0i32;
+    let mut quote: Option<char> = None;
+    let mut cur = String::new();
+    for c in s.chars() {
+        match (quote, c) {
+            (Some(q), c) if c == q => quote = None,
+            (None, '"' | '\'') => quote = Some(c),
+            (None, '[' | '{') => depth += 1,
+            (None, ']' | '}') => depth -= 1,
+            (None, ',') if depth == 0 => {
+                out.push(cur.trim().to_string());
+                cur.clear();
+                continue;
+            }
+            _ => {}
+        }
+        cur.push(c);
+    }
+    if !cur.trim().is_empty() || !out.is_empty() {
+        out.push(cur.trim().to_string());
+    }
+    out
+}
+
+/// A value of a `compare:`/`sweep:` section as `--set` text (JSON is YAML).
+pub fn set_text(v: &Json) -> String {
+    match v {
+        Json::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// Writes `value` as pretty JSON to `dir/summary.json`, atomically.
+pub fn write_summary(dir: &Path, value: &Json) -> Result<(), String> {
+    let path = dir.join("summary.json");
+    let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())?;
+    flow_core::fsutil::write_atomic(&path, text.as_bytes())
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+/// A table cell: a number to four significant decimals.
+pub fn cell(x: f64) -> String {
+    if x.is_nan() {
+        "–".to_string()
+    } else if x.abs() >= 100.0 {
+        format!("{x:.1}")
+    } else {
+        format!("{x:.4}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lists_split_outside_brackets() {
+        assert_eq!(split_list("0.008,0.01, 0.012"), ["0.008", "0.01", "0.012"]);
+        assert_eq!(split_list("[1, 2],[3,4]"), ["[1, 2]", "[3,4]"]);
+        assert_eq!(split_list("'a,b',c"), ["'a,b'", "c"]);
+        assert!(split_list("").is_empty());
+    }
+
+    #[test]
+    fn headline_keys_put_accuracy_first() {
+        let keys: Vec<String> = [
+            "recog.per_class.tee.f1",
+            "recog.macro_f1",
+            "recog.accuracy",
+            "recog.objects",
+            "recog.per_class.tee.recall",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let refs: Vec<&String> = keys.iter().collect();
+        let h = headline_keys(&refs, 4);
+        assert_eq!(
+            h,
+            [
+                "recog.accuracy",
+                "recog.macro_f1",
+                "recog.per_class.tee.f1",
+                "recog.objects"
+            ]
+        );
+    }
+}

@@ -1,0 +1,283 @@
+//! `flow sweep`: the graph at every point of a parameter grid, on the same frames, with
+//! one table of the evaluators' scores per point.
+//!
+//! A point whose settings change what a learner sees finds no model under its own hash
+//! (see `flow_core::learn::model_path`) and is trained first, like `flow run` does.
+
+use std::path::PathBuf;
+
+use flow_core::plugin::Mode;
+use flow_core::registry::Registry;
+use flow_core::runtime::RunOptions;
+use serde_json::{Value as Json, json};
+
+use crate::cli::{EXIT_INVALID, GraphArgs, execute, load_checked, threads_or_all, train_missing};
+use crate::experiment::{cell, headline_keys, scores, set_text, split_list, write_summary};
+
+/// One axis of the grid: `node.param` and its values as `--set` text.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Axis {
+    /// `node.param`.
+    pub key: String,
+    /// The values, as YAML text.
+    pub values: Vec<String>,
+}
+
+/// Parses `node.param=v1,v2,...`.
+pub fn parse_axis(s: &str) -> Result<Axis, String> {
+    let (key, values) = s
+        .split_once('=')
+        .filter(|(k, _)| k.contains('.'))
+        .ok_or_else(|| format!("--grid `{s}`: expected NODE.PARAM=V1,V2,..."))?;
+    let values = split_list(values);
+    if values.is_empty() {
+        return Err(format!("--grid `{s}`: no values"));
+    }
+    Ok(Axis {
+        key: key.to_string(),
+        values,
+    })
+}
+
+/// Reads `sweep: {grid: {node.param: [values]}, zip: bool}`.
+pub fn from_section(section: &Json) -> Result<(Vec<Axis>, bool), String> {
+    let zip = section.get("zip").and_then(Json::as_bool).unwrap_or(false);
+    let Some(grid) = section.get("grid").and_then(Json::as_object) else {
+        return Err("sweep.grid: expected a map of node.param → [values]".into());
+    };
+    let mut axes = Vec::new();
+    for (k, v) in grid {
+        let values = match v {
+            Json::Array(a) => a.iter().map(set_text).collect(),
+            other => vec![set_text(other)],
+        };
+        axes.push(Axis {
+            key: k.clone(),
+            values,
+        });
+    }
+    Ok((axes, zip))
+}
+
+/// The points of the grid: every combination (first axis outermost), or the values
+/// paired up when `zip` (all axes must then have as many values).
+pub fn points(axes: &[Axis], zip: bool) -> Result<Vec<Vec<(String, String)>>, String> {
+    if zip {
+        let n = axes.first().map_or(0, |a| a.values.len());
+        if let Some(a) = axes.iter().find(|a| a.values.len() != n) {
+            return Err(format!(
+                "--zip: `{}` has {} values, `{}` has {n}",
+                a.key,
+                a.values.len(),
+                axes[0].key
+            ));
+        }
+        return Ok((0..n)
+            .map(|i| {
+                axes.iter()
+                    .map(|a| (a.key.clone(), a.values[i].clone()))
+                    .collect()
+            })
+            .collect());
+    }
+    let mut out: Vec<Vec<(String, String)>> = vec![Vec::new()];
+    for a in axes {
+        out = out
+            .into_iter()
+            .flat_map(|p| {
+                a.values.iter().map(move |v| {
+                    let mut q = p.clone();
+                    q.push((a.key.clone(), v.clone()));
+                    q
+                })
+            })
+            .collect();
+    }
+    Ok(out)
+}
+
+/// `flow sweep`.
+pub fn cmd_sweep(
+    registry: &Registry,
+    args: &GraphArgs,
+    grid: &[String],
+    zip: bool,
+    out: Option<PathBuf>,
+    threads: Option<usize>,
+    models: PathBuf,
+) -> i32 {
+    let spec = match flow_core::spec::load(&args.graph) {
+        Ok(s) => s,
+        Err(r) => {
+            eprintln!("{r}");
+            return EXIT_INVALID;
+        }
+    };
+    let parsed = if grid.is_empty() {
+        match spec.sections.get("sweep") {
+            Some(sec) => from_section(&sec.to_json()).map(|(a, z)| (a, z || zip)),
+            None => Err(format!(
+                "{}: no --grid given and the graph has no `sweep:` section",
+                args.graph.display()
+            )),
+        }
+    } else {
+        grid.iter()
+            .map(|g| parse_axis(g))
+            .collect::<Result<Vec<_>, _>>()
+            .map(|a| (a, zip))
+    };
+    let grid_points = parsed.and_then(|(axes, zip)| points(&axes, zip).map(|p| (axes, p)));
+    let (axes, grid_points) = match grid_points {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return EXIT_INVALID;
+        }
+    };
+    let out = out.unwrap_or_else(|| PathBuf::from(format!("out/sweep-{}", spec.name)));
+    let threads = threads_or_all(threads);
+    let mut rows = Vec::new();
+    for (k, point) in grid_points.iter().enumerate() {
+        let label: Vec<String> = point.iter().map(|(a, v)| format!("{a}={v}")).collect();
+        eprintln!(
+            "flow sweep: point {}/{}: {}",
+            k + 1,
+            grid_points.len(),
+            label.join(" ")
+        );
+        let mut pargs = args.clone();
+        pargs.set.extend(label.iter().cloned());
+        let graph = match load_checked(registry, &pargs, Mode::Run) {
+            Ok(g) => g,
+            Err(code) => return code,
+        };
+        let opts = RunOptions {
+            threads,
+            out_dir: Some(out.join(format!("point{k:03}"))),
+            progress: None,
+            taps: Vec::new(),
+            models_dir: models.clone(),
+            trial: 0,
+        };
+        if let Err(code) = train_missing(registry, &pargs, &graph, &opts) {
+            return code;
+        }
+        let (summary, secs) = match execute(registry, &graph, opts) {
+            Ok(r) => r,
+            Err(code) => return code,
+        };
+        // The swept nodes' own per-frame numbers (clusters found, ...) ride along.
+        let mut notes = serde_json::Map::new();
+        for (key, _) in point {
+            let node = key.split('.').next().unwrap_or_default();
+            if let Some(m) = summary.frame_metrics.get(node) {
+                for (n, s) in m {
+                    notes.insert(format!("{node}.{n}"), json!(s.mean));
+                }
+            }
+        }
+        rows.push(json!({
+            "set": point.iter().map(|(a, v)| (a.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
+            "scores": scores(&graph, &summary),
+            "frame_means": notes,
+            "seconds": secs,
+            "frames": summary.frames,
+        }));
+    }
+    let report = json!({"sweep": {
+        "graph": spec.name,
+        "grid": axes.iter().map(|a| (a.key.clone(), json!(a.values))).collect::<serde_json::Map<_, _>>(),
+        "zip": zip,
+        "points": rows,
+    }});
+    print_table(&axes, &report);
+    match write_summary(&out, &report) {
+        Ok(()) => {
+            eprintln!("flow sweep: results in {}", out.display());
+            0
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            crate::cli::EXIT_FAILED
+        }
+    }
+}
+
+fn print_table(axes: &[Axis], report: &Json) {
+    let rows = report["sweep"]["points"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let mut keys: Vec<String> = rows
+        .first()
+        .and_then(|r| r["scores"].as_object())
+        .map(|m| m.keys().cloned().collect())
+        .unwrap_or_default();
+    let refs: Vec<&String> = keys.iter().collect();
+    keys = headline_keys(&refs, 6);
+    let mut note_keys: Vec<String> = rows
+        .first()
+        .and_then(|r| r["frame_means"].as_object())
+        .map(|m| m.keys().cloned().collect())
+        .unwrap_or_default();
+    note_keys.truncate(3);
+    let short = |k: &str| k.split_once('.').map_or(k, |(_, r)| r).to_string();
+    let mut head = String::new();
+    for a in axes {
+        head += &format!("{:>18}", a.key);
+    }
+    for k in &keys {
+        head += &format!(" {:>18}", short(k));
+    }
+    for k in &note_keys {
+        head += &format!(" {:>18}", k);
+    }
+    println!("{head}");
+    for r in &rows {
+        let mut line = String::new();
+        for a in axes {
+            line += &format!("{:>18}", r["set"][&a.key].as_str().unwrap_or_default());
+        }
+        for k in &keys {
+            line += &format!(" {:>18}", cell(r["scores"][k].as_f64().unwrap_or(f64::NAN)));
+        }
+        for k in &note_keys {
+            line += &format!(
+                " {:>18}",
+                cell(r["frame_means"][k].as_f64().unwrap_or(f64::NAN))
+            );
+        }
+        println!("{line}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grids_make_products_or_zips() {
+        let a = parse_axis("objects.eps_m=0.008,0.01").unwrap();
+        let b = parse_axis("objects.min_points=40,50").unwrap();
+        let p = points(&[a.clone(), b.clone()], false).unwrap();
+        assert_eq!(p.len(), 4);
+        assert_eq!(
+            p[1],
+            vec![
+                ("objects.eps_m".to_string(), "0.008".to_string()),
+                ("objects.min_points".to_string(), "50".to_string())
+            ]
+        );
+        let z = points(&[a.clone(), b], true).unwrap();
+        assert_eq!(z.len(), 2);
+        assert_eq!(z[1][1].1, "50");
+        let c = parse_axis("source.stacking=piled").unwrap();
+        assert!(points(&[a, c], true).is_err());
+        assert!(parse_axis("eps=1,2").is_err());
+        let (axes, zip) =
+            from_section(&json!({"grid": {"objects.eps_m": [0.008, 0.01]}, "zip": true})).unwrap();
+        assert!(zip);
+        assert_eq!(axes[0].values, ["0.008", "0.01"]);
+    }
+}
