@@ -196,6 +196,46 @@ fn a_failing_node_names_itself_and_the_frame_and_exits_1() {
 }
 
 #[test]
+fn skip_frame_drops_the_failed_frame_and_lists_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = flow(&[
+        "run",
+        "tests/graphs/skips.yaml",
+        "--threads",
+        "2",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(out.contains("1 frame skipped"), "{out}");
+    let s = summary(dir.path());
+    assert_eq!(
+        s["metrics"]["count"]["frames"], 5,
+        "the rest of the graph skips it"
+    );
+    assert_eq!(s["skipped"][0]["frame"], "frame_000003");
+    assert_eq!(s["skipped"][0]["node"], "boom");
+    assert!(
+        s["skipped"][0]["error"]
+            .as_str()
+            .unwrap()
+            .contains("asked to fail on frame 3")
+    );
+    let bad = "flow: 1\nname: x\nsource: {plugin: test.frames}\nnodes:\n  - {id: a, plugin: test.pass, on_error: ignore}\n";
+    let path = dir.path().join("bad.yaml");
+    std::fs::write(&path, bad).unwrap();
+    let o = flow(&["check", path.to_str().unwrap()]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        err.contains("`on_error` must be `fail` or `skip_frame`"),
+        "{err}"
+    );
+    assert!(err.contains("bad.yaml:5:"), "{err}");
+}
+
+#[test]
 fn plugins_json_lists_ports_and_full_parameter_schemas() {
     let o = flow(&["plugins", "--json"]);
     assert!(o.status.success());

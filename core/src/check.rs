@@ -38,6 +38,8 @@ pub struct CheckedNode {
     pub inputs: Vec<(&'static str, Option<usize>)>,
     /// Per output port: name, type and the value slot it fills.
     pub outputs: Vec<(&'static str, PortType, usize)>,
+    /// What a failure on one frame does.
+    pub on_error: crate::spec::OnError,
     /// Where the node stands in the file.
     pub loc: Loc,
 }
@@ -482,6 +484,7 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
                     .enumerate()
                     .map(|(k, o)| (o.name, o.ty, prod.first_slot + k))
                     .collect(),
+                on_error: n.on_error,
                 loc: n.loc,
             }
         })

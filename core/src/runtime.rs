@@ -23,6 +23,7 @@ use crate::plugin::{
 };
 use crate::registry::Registry;
 use crate::seed::{frame_seed, node_seed};
+use crate::spec::OnError;
 use crate::truth::Truth;
 use crate::value::{Metrics, Value};
 
@@ -128,6 +129,9 @@ pub struct RunSummary {
     /// Per-frame numbers noted by nodes ([`Outputs::note`]), summarised by node and key.
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub frame_metrics: BTreeMap<String, BTreeMap<String, NoteStats>>,
+    /// Frames dropped by a node's `on_error: skip_frame`, in frame order.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub skipped: Vec<SkippedFrame>,
 }
 
 /// Count, mean, min and max of a number a node noted on each frame.
@@ -156,10 +160,10 @@ impl NoteStats {
 fn fold_notes(acc: &mut [BTreeMap<String, NoteStats>], states: &[FrameState]) {
     for st in states {
         for (k, notes) in st.notes.iter().enumerate() {
+            let Some(acc) = acc.get_mut(k) else { continue };
             for (key, v) in notes {
                 if let Some(x) = v.as_f64() {
-                    acc[k]
-                        .entry(key.clone())
+                    acc.entry(key.clone())
                         .or_insert(NoteStats {
                             count: 0,
                             mean: 0.0,
@@ -205,6 +209,21 @@ struct FrameState {
     timings: Vec<(String, f64)>,
     /// Per node (by position): the numbers it noted on this frame.
     notes: Vec<Metrics>,
+    /// Set when a node with `on_error: skip_frame` failed: the rest of the graph skips it.
+    skipped: Option<SkippedFrame>,
+}
+
+/// A frame a node failed on and whose `on_error: skip_frame` dropped it.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct SkippedFrame {
+    /// Frame name.
+    pub frame: String,
+    /// Its sequence.
+    pub sequence: String,
+    /// The node that failed.
+    pub node: String,
+    /// The error.
+    pub error: String,
 }
 
 /// The context a node (or the source) of `graph` is built with.
@@ -349,17 +368,20 @@ impl<'a> Runner<'a> {
         let batch = (threads * 4).max(8);
         let mut timings: Vec<Vec<f64>> = vec![Vec::with_capacity(total); self.nodes.len() + 1];
         let mut notes: Vec<BTreeMap<String, NoteStats>> = vec![BTreeMap::new(); self.nodes.len()];
+        let mut skipped = Vec::new();
         let mut start = 0;
         while start < total {
             let end = (start + batch).min(total);
             let mut states = self.load(&frames, start..end, &mut timings[0])?;
             for (k, node) in self.nodes.iter().enumerate() {
                 let cn = &self.graph.nodes[k];
-                let results: Vec<Result<f64, String>> = match node {
+                let results: Vec<Option<Result<f64, String>>> = match node {
                     Exec::Stateless(n) => states
                         .par_iter_mut()
                         .map(|st| {
-                            self.step(cn, &frames[st.index], st, |ctx, inp| n.process(ctx, inp))
+                            st.skipped.is_none().then(|| {
+                                self.step(cn, &frames[st.index], st, |ctx, inp| n.process(ctx, inp))
+                            })
                         })
                         .collect(),
                     Exec::Stateful(m) => {
@@ -369,20 +391,42 @@ impl<'a> Runner<'a> {
                         let (n, last_seq) = &mut *guard;
                         let mut out = Vec::with_capacity(states.len());
                         for st in states.iter_mut() {
+                            if st.skipped.is_some() {
+                                out.push(None);
+                                continue;
+                            }
                             let info = &frames[st.index];
                             if last_seq.as_ref().is_some_and(|s| *s != info.sequence) {
                                 n.reset();
                             }
                             *last_seq = Some(info.sequence.clone());
-                            out.push(self.step(cn, info, st, |ctx, inp| n.process(ctx, inp)));
+                            out.push(Some(
+                                self.step(cn, info, st, |ctx, inp| n.process(ctx, inp)),
+                            ));
                         }
                         out
                     }
                 };
-                for r in results {
-                    timings[k + 1].push(r.map_err(RunError::Failed)?);
+                // Frame order, so the error reported is the first frame's whatever the threads.
+                for (st, r) in states.iter_mut().zip(results) {
+                    match r {
+                        None => {}
+                        Some(Ok(ms)) => timings[k + 1].push(ms),
+                        Some(Err(e)) if cn.on_error == OnError::SkipFrame => {
+                            tracing::warn!("skipping the frame: {e}");
+                            let info = &frames[st.index];
+                            st.skipped = Some(SkippedFrame {
+                                frame: info.name.clone(),
+                                sequence: info.sequence.clone(),
+                                node: cn.id.clone(),
+                                error: e,
+                            });
+                        }
+                        Some(Err(e)) => return Err(RunError::Failed(e)),
+                    }
                 }
             }
+            skipped.extend(states.iter().filter_map(|st| st.skipped.clone()));
             self.tap(&frames, &states)?;
             fold_notes(&mut notes, &states);
             start = end;
@@ -390,7 +434,7 @@ impl<'a> Runner<'a> {
                 p(end, total);
             }
         }
-        self.finish(total, threads, timings, notes)
+        self.finish(total, threads, timings, notes, skipped)
     }
 
     fn load(
@@ -432,7 +476,8 @@ impl<'a> Runner<'a> {
                 slots,
                 truth: f.truth.map(Arc::new),
                 timings: vec![(SOURCE_ID.to_string(), ms)],
-                notes: Vec::with_capacity(self.nodes.len()),
+                notes: vec![Metrics::new(); self.nodes.len()],
+                skipped: None,
             });
         }
         Ok(states)
@@ -523,7 +568,9 @@ impl<'a> Runner<'a> {
             }
         }
         st.timings.push((cn.id.clone(), ms));
-        st.notes.push(out.notes);
+        if let Some(k) = self.graph.nodes.iter().position(|n| n.id == cn.id) {
+            st.notes[k] = out.notes;
+        }
         Ok(ms)
     }
 
@@ -533,6 +580,7 @@ impl<'a> Runner<'a> {
         threads: usize,
         timings: Vec<Vec<f64>>,
         notes: Vec<BTreeMap<String, NoteStats>>,
+        skipped: Vec<SkippedFrame>,
     ) -> Result<RunSummary, RunError> {
         let spec = &self.graph.spec;
         let mut metrics = BTreeMap::new();
@@ -581,6 +629,7 @@ impl<'a> Runner<'a> {
                 .filter(|(_, n)| !n.is_empty())
                 .map(|(cn, n)| (cn.id.clone(), n))
                 .collect(),
+            skipped,
         };
         let json = serde_json::to_value(&summary).unwrap_or(Json::Null);
         for (k, node) in self.nodes.iter().enumerate() {

@@ -58,8 +58,20 @@ pub struct NodeSpec {
     pub inputs: Option<InputSpec>,
     /// Parameters as written.
     pub params: SValue,
+    /// What a failure of this node on one frame does to the run.
+    pub on_error: OnError,
     /// Where the node starts.
     pub loc: Loc,
+}
+
+/// A node's error policy (`on_error:`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum OnError {
+    /// The run stops with the error (the default).
+    #[default]
+    Fail,
+    /// The frame is dropped from the rest of the graph, counted and listed in the summary.
+    SkipFrame,
 }
 
 /// A parameter set from the command line (`--set node.param=value`).
@@ -389,7 +401,26 @@ impl Reader {
             }
         };
         let label = id.clone().unwrap_or_else(|| format!("#{}", i + 1));
-        self.unknown_keys(v, &["id", "plugin", "in", "params"], Some(&label));
+        self.unknown_keys(
+            v,
+            &["id", "plugin", "in", "params", "on_error"],
+            Some(&label),
+        );
+        let on_error = match v.get("on_error") {
+            None => OnError::Fail,
+            Some(e) => match e.value.as_str() {
+                Some("fail") => OnError::Fail,
+                Some("skip_frame") => OnError::SkipFrame,
+                _ => {
+                    self.err(
+                        self.at(e.value.loc, "`on_error` must be `fail` or `skip_frame`")
+                            .node(&label, None)
+                            .field("on_error"),
+                    );
+                    OnError::Fail
+                }
+            },
+        };
         let plugin = match v.get("plugin") {
             Some(e) => self.string(e, Some(&label)).map(|s| (s, e.value.loc)),
             None => {
@@ -412,6 +443,7 @@ impl Reader {
             params: v
                 .get("params")
                 .map_or_else(SValue::empty_map, |e| e.value.clone()),
+            on_error,
             loc: v.loc,
         })
     }
