@@ -64,6 +64,9 @@ pub(crate) struct ExecArgs {
     /// Where learners keep their models by default.
     #[arg(long, value_name = "DIR", default_value = "models")]
     pub models: PathBuf,
+    /// Skip the frames whose results are already written (after an interrupted run).
+    #[arg(long)]
+    pub resume: bool,
 }
 
 #[derive(Subcommand)]
@@ -458,6 +461,7 @@ fn cmd_run(registry: &Registry, args: &GraphArgs, exec: ExecArgs, mode: Mode) ->
         taps,
         models_dir: exec.models.clone(),
         trial: 0,
+        resume: exec.resume,
     };
     if mode == Mode::Run
         && let Err(code) = train_missing(registry, args, &graph, &opts)
@@ -541,6 +545,7 @@ pub(crate) fn train(
         taps: Vec::new(),
         models_dir: opts.models_dir.clone(),
         trial: opts.trial,
+        resume: false,
     };
     execute(registry, &graph, train_opts)
 }
@@ -613,6 +618,12 @@ pub(crate) fn print_summary(s: &RunSummary, secs: f64, profile: bool) {
         "{} frames in {:.2} s ({} threads)",
         s.frames, secs, s.threads
     );
+    if s.resumed > 0 {
+        println!(
+            "{} frames skipped: their results were already written (--resume)",
+            s.resumed
+        );
+    }
     if !s.skipped.is_empty() {
         let n = s.skipped.len();
         println!(

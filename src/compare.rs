@@ -214,6 +214,7 @@ fn run_trial(
         taps: Vec::new(),
         models_dir: dir.join("models"),
         trial: trial as u64,
+        resume: false,
     };
     let graph = load_swapped(registry, &vargs, Mode::Run, &swaps)?;
     let (_, train_s) = train(registry, &vargs, &swaps, &opts)?;

@@ -159,6 +159,7 @@ pub fn cmd_sweep(
             taps: Vec::new(),
             models_dir: models.clone(),
             trial: 0,
+            resume: false,
         };
         if let Err(code) = train_missing(registry, &pargs, &graph, &opts) {
             return code;

@@ -240,6 +240,12 @@ pub trait Node: Send + Sync {
     fn after_run(&self, _summary: &serde_json::Value) -> NodeResult<()> {
         Ok(())
     }
+
+    /// For a node that writes per-frame results: whether this frame's are complete on
+    /// disk (`flow run --resume` skips a frame every such node has). `None`: writes none.
+    fn result_exists(&self, _frame: &FrameInfo) -> Option<bool> {
+        None
+    }
 }
 
 /// A node that keeps state across frames: it sees the frames of a sequence in order.

@@ -60,6 +60,8 @@ pub struct RunOptions {
     /// Trial number: a trial other than 0 reseeds every node's build seed (the learners'
     /// training), leaving frames and per-frame seeds as they are (`flow compare`).
     pub trial: u64,
+    /// Skip the frames whose results every result-writing node already has on disk.
+    pub resume: bool,
 }
 
 impl Default for RunOptions {
@@ -71,6 +73,7 @@ impl Default for RunOptions {
             taps: Vec::new(),
             models_dir: PathBuf::from("models"),
             trial: 0,
+            resume: false,
         }
     }
 }
@@ -132,6 +135,37 @@ pub struct RunSummary {
     /// Frames dropped by a node's `on_error: skip_frame`, in frame order.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub skipped: Vec<SkippedFrame>,
+    /// Frames `--resume` left out because their results were on disk.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub resumed: usize,
+    /// Resident memory of the process, sampled every [`MEMORY_EVERY`] frames (Linux).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub memory: Option<MemoryStats>,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+
+/// Frames between two samples of resident memory.
+pub const MEMORY_EVERY: usize = 100;
+
+/// Resident memory over a run.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct MemoryStats {
+    /// `[frames done, resident MiB]` after the batch that crossed each multiple of
+    /// [`MEMORY_EVERY`] frames, and at the end.
+    pub rss_mib: Vec<(usize, f64)>,
+    /// Peak resident memory of the process, MiB.
+    pub peak_rss_mib: f64,
+}
+
+/// A value in kB from `/proc/self/status` (`VmRSS`, `VmHWM`), as MiB.
+fn proc_status_mib(key: &str) -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = text.lines().find(|l| l.starts_with(key))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
 }
 
 /// Count, mean, min and max of a number a node noted on each frame.
@@ -286,6 +320,13 @@ pub fn run(
     pool.install(|| Runner::new(graph, registry, opts)?.run(threads))
 }
 
+/// What the run loop hands to `finish` besides timings and notes.
+struct Extra {
+    skipped: Vec<SkippedFrame>,
+    resumed: usize,
+    memory: Option<MemoryStats>,
+}
+
 struct Runner<'a> {
     graph: &'a CheckedGraph,
     opts: &'a RunOptions,
@@ -364,15 +405,20 @@ impl<'a> Runner<'a> {
 
     fn run(self, threads: usize) -> Result<RunSummary, RunError> {
         let frames = self.source.frames().to_vec();
-        let total = frames.len();
+        let todo: Vec<usize> = (0..frames.len())
+            .filter(|&i| !(self.opts.resume && self.has_results(&frames[i])))
+            .collect();
+        let resumed = frames.len() - todo.len();
+        let total = todo.len();
         let batch = (threads * 4).max(8);
+        let mut memory: Vec<(usize, f64)> = Vec::new();
         let mut timings: Vec<Vec<f64>> = vec![Vec::with_capacity(total); self.nodes.len() + 1];
         let mut notes: Vec<BTreeMap<String, NoteStats>> = vec![BTreeMap::new(); self.nodes.len()];
         let mut skipped = Vec::new();
         let mut start = 0;
         while start < total {
             let end = (start + batch).min(total);
-            let mut states = self.load(&frames, start..end, &mut timings[0])?;
+            let mut states = self.load(&frames, &todo[start..end], &mut timings[0])?;
             for (k, node) in self.nodes.iter().enumerate() {
                 let cn = &self.graph.nodes[k];
                 let results: Vec<Option<Result<f64, String>>> = match node {
@@ -429,24 +475,53 @@ impl<'a> Runner<'a> {
             skipped.extend(states.iter().filter_map(|st| st.skipped.clone()));
             self.tap(&frames, &states)?;
             fold_notes(&mut notes, &states);
+            drop(states);
+            if (end / MEMORY_EVERY > start / MEMORY_EVERY || end == total)
+                && let Some(mib) = proc_status_mib("VmRSS:")
+            {
+                memory.push((end, mib));
+            }
             start = end;
             if let Some(p) = &self.opts.progress {
                 p(end, total);
             }
         }
-        self.finish(total, threads, timings, notes, skipped)
+        let memory = proc_status_mib("VmHWM:").map(|peak| MemoryStats {
+            rss_mib: memory,
+            peak_rss_mib: peak,
+        });
+        let extra = Extra {
+            skipped,
+            resumed,
+            memory,
+        };
+        self.finish(total, threads, timings, notes, extra)
+    }
+
+    /// Whether every node that writes per-frame results has this frame's on disk (and
+    /// there is at least one such node).
+    fn has_results(&self, info: &FrameInfo) -> bool {
+        let answers: Vec<bool> = self
+            .nodes
+            .iter()
+            .filter_map(|n| match n {
+                Exec::Stateless(n) => n.result_exists(info),
+                Exec::Stateful(_) => None,
+            })
+            .collect();
+        !answers.is_empty() && answers.iter().all(|&b| b)
     }
 
     fn load(
         &self,
         frames: &[FrameInfo],
-        range: std::ops::Range<usize>,
+        indices: &[usize],
         times: &mut Vec<f64>,
     ) -> Result<Vec<FrameState>, RunError> {
         let seed = self.graph.spec.seed;
-        let loaded: Vec<_> = range
-            .into_par_iter()
-            .map(|i| {
+        let loaded: Vec<_> = indices
+            .par_iter()
+            .map(|&i| {
                 let t = Instant::now();
                 let f = self.source.load(i, frame_seed(seed, self.source_id, i));
                 (i, f, t.elapsed().as_secs_f64() * 1e3)
@@ -580,7 +655,7 @@ impl<'a> Runner<'a> {
         threads: usize,
         timings: Vec<Vec<f64>>,
         notes: Vec<BTreeMap<String, NoteStats>>,
-        skipped: Vec<SkippedFrame>,
+        extra: Extra,
     ) -> Result<RunSummary, RunError> {
         let spec = &self.graph.spec;
         let mut metrics = BTreeMap::new();
@@ -629,7 +704,9 @@ impl<'a> Runner<'a> {
                 .filter(|(_, n)| !n.is_empty())
                 .map(|(cn, n)| (cn.id.clone(), n))
                 .collect(),
-            skipped,
+            skipped: extra.skipped,
+            resumed: extra.resumed,
+            memory: extra.memory,
         };
         let json = serde_json::to_value(&summary).unwrap_or(Json::Null);
         for (k, node) in self.nodes.iter().enumerate() {

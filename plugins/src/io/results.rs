@@ -22,6 +22,10 @@ pub struct ResultsParams {
     /// Also write `NAME.labeled.pcd` (the clustered points with `cluster` and `label`).
     #[serde(default = "yes")]
     pub labeled: bool,
+    /// Write each frame's node timings (`timings_ms`) into `objects.json`; off, the files
+    /// of a frame are byte-identical from run to run.
+    #[serde(default = "yes")]
+    pub timings: bool,
 }
 
 fn default_dir() -> PathBuf {
@@ -42,7 +46,7 @@ impl Plugin for Results {
         "io.results"
     }
     fn doc(&self) -> &'static str {
-        "writes NAME.objects.json, NAME.labeled.pcd and summary.json per formats.md, atomically"
+        "writes NAME.objects.json, NAME.labeled.pcd and summary.json per formats.md, atomically (nothing in flow train)"
     }
     fn inputs(&self) -> Vec<PortSpec> {
         vec![PortSpec::new(
@@ -61,6 +65,9 @@ impl Plugin for Results {
     fn build(&self, p: ResultsParams, ctx: &BuildContext) -> Result<BuiltNode, String> {
         let from_cli = ctx.out_dir.is_some();
         let dir = ctx.out_dir.map_or_else(|| p.dir.clone(), PathBuf::from);
+        if ctx.mode == Mode::Run {
+            remove_stale_temps(&dir);
+        }
         Ok(BuiltNode::Stateless(Box::new(ResultsNode {
             dir,
             p,
@@ -77,6 +84,23 @@ struct ResultsNode {
     from_cli: bool,
     /// `flow train`: results of training frames are not written.
     training: bool,
+}
+
+/// Removes the temp files a killed run left (`.NAME.PID.tmp`, see `write_atomic`) in
+/// `dir` and its sequence folders, so only complete files remain.
+fn remove_stale_temps(dir: &std::path::Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let path = e.path();
+        let name = e.file_name().to_string_lossy().into_owned();
+        if path.is_dir() {
+            remove_stale_temps(&path);
+        } else if name.starts_with('.') && name.ends_with(".tmp") {
+            let _ = std::fs::remove_file(&path);
+        }
+    }
 }
 
 /// `objects.json` of one frame.
@@ -159,13 +183,13 @@ impl Node for ResultsNode {
             return Ok(Outputs::new().with("objects", objects.clone()));
         }
         let dir = self.dir.join(ctx.sequence);
-        let j = objects_json(
-            ctx.name,
-            ctx.classes,
-            objects,
-            ctx.timings_ms,
-            self.p.descriptors,
-        );
+        let timings: &[(String, f64)] = if self.p.timings { ctx.timings_ms } else { &[] };
+        let mut j = objects_json(ctx.name, ctx.classes, objects, timings, self.p.descriptors);
+        if !self.p.timings
+            && let Some(m) = j.as_object_mut()
+        {
+            m.remove("timings_ms");
+        }
         let path = dir.join(format!("{}.objects.json", ctx.name));
         let text = serde_json::to_string_pretty(&j)?;
         write_atomic(&path, text.as_bytes())
@@ -175,6 +199,13 @@ impl Node for ResultsNode {
             pcd::write_pcd(&path, &labeled_cloud(objects), PcdData::Binary)?;
         }
         Ok(Outputs::new().with("objects", objects.clone()))
+    }
+
+    fn result_exists(&self, info: &FrameInfo) -> Option<bool> {
+        let dir = self.dir.join(&info.sequence);
+        let json = dir.join(format!("{}.objects.json", info.name));
+        let pcd = dir.join(format!("{}.labeled.pcd", info.name));
+        Some(json.is_file() && (!self.p.labeled || pcd.is_file()))
     }
 
     fn after_run(&self, summary: &Json) -> NodeResult<()> {
