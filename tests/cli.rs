@@ -1,4 +1,5 @@
 //! End-to-end tests of the `flow` binary: checking, running, listing, drawing.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use std::path::Path;
 

@@ -1,4 +1,5 @@
 //! End-to-end tests of reading frames, ground truth and the file tools.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

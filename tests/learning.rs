@@ -1,5 +1,6 @@
 //! The training path end to end: `flow run` trains missing models first, model headers
 //! catch a graph that changed, `flow compare` and `flow sweep` drive whole runs.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 mod common;
 

@@ -1,6 +1,7 @@
 //! Files we write open in the peer tools. Needs PCL's `pcl_pcd2ply` and Python's `open3d`
 //! (both installed by `shared/tools/peer-bench/setup.sh`), so it is ignored by default:
 //! `cargo test --test peers -- --ignored`.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use std::path::Path;
 use std::process::Command;

@@ -1,5 +1,6 @@
 //! Reliability end to end: identical results for any thread count and run, nothing half
 //! written when a run is killed, `--resume` finishing the rest, flat memory on long runs.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 mod common;
 

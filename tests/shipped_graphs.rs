@@ -1,4 +1,5 @@
 //! The shipped graphs run from a clean clone and give results worth reading.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use std::path::Path;
 

@@ -8,6 +8,7 @@
 //! on a 1-thread rayon pool: on a shared machine wall time also counts the time other
 //! processes hold the cores, CPU time does not. Group `describe_wall` is wall time on the
 //! default pool (all cores).
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use std::hint::black_box;
 use std::path::PathBuf;

@@ -1,5 +1,6 @@
 //! Reading and writing a 1,000,000-point `x y z` (F4) PCD, binary and
 //! binary_compressed, in memory and through a temporary file.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use flow_core::cloud::PointCloud;

@@ -5,6 +5,7 @@
 //! `/tmp/peer-bench/data/bin_scene_1m.pcd`); without it, `bin_scene.pcd` is replicated 25×
 //! with sub-millimetre jitter to about the same size. The benchmarks are skipped when the
 //! shared scenes are absent.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use std::hint::black_box;
 use std::path::Path;

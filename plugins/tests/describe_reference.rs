@@ -4,6 +4,7 @@
 //! for the car) and ESF (statistical match against PCL's seed-to-seed spread).
 //!
 //! Skipped, with a notice, when `shared/` is not beside the repository.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;

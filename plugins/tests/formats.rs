@@ -1,4 +1,5 @@
 //! `read_cloud` / `write_cloud`: format by content on read, by extension on write.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use flow_core::cloud::PointCloud;
 use flow_plugins::io::{self, Format, PcdData, WriteOptions};

@@ -1,6 +1,7 @@
 //! The hand-made malformed corpus (tests/data/bad, see its README.md): each file gives
 //! a clean error naming the file and the problem, through its format's reader and
 //! through `read_cloud`.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use flow_plugins::io::{self, pcd, ply, xyz};
 use std::path::Path;

@@ -2,6 +2,7 @@
 //! bytes flipped, inserted, deleted, truncated and header numbers replaced must parse
 //! to `Ok` (a consistent cloud) or a clean `Err`: never a panic, and never more memory
 //! than a bound proportional to the input (checked by a counting allocator).
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use flow_core::cloud::{Column, ColumnData, PointCloud};
 use flow_plugins::io::{self, PcdData, pcd, ply, xyz};

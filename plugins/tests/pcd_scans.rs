@@ -1,6 +1,7 @@
 //! Real PCL-written PCD files (shared/data/pcl-scans) and the sample scenes
 //! (shared/data/sample) read with the right size, fields, layout and valid points;
 //! our binary_compressed output matches PCL's layout byte for byte.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use flow_core::cloud::{ColumnData, PointCloud};
 use flow_plugins::io::{self, PcdData, pcd};

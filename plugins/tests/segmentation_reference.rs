@@ -2,6 +2,7 @@
 //! 0.20) and the shared scenes' ground truth. Reference files: `tests/data/reference/`
 //! (README.md there says how they were made); scenes: `shared/data/reference/`, beside the
 //! repository root. Tests print a notice and pass when the shared folder is absent.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

@@ -1,4 +1,5 @@
 //! The example crate's plugin runs through the `flow` CLI.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use std::process::Command;
 
