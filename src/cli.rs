@@ -471,6 +471,7 @@ fn cmd_run(registry: &Registry, args: &GraphArgs, exec: ExecArgs, mode: Mode) ->
     match execute(registry, &graph, opts) {
         Ok((summary, secs)) => {
             print_summary(&summary, secs, exec.profile);
+            print!("{}", crate::experiment::score_table(&graph, &summary));
             if let Some(dir) = exec.out {
                 eprintln!("flow: results in {}", dir.display());
             }
@@ -635,7 +636,12 @@ pub(crate) fn print_summary(s: &RunSummary, secs: f64, profile: bool) {
         }
     }
     for (node, m) in &s.metrics {
-        println!("{node}: {}", serde_json::to_string(m).unwrap_or_default());
+        let line = serde_json::to_string(m).unwrap_or_default();
+        if line.len() <= 240 {
+            println!("{node}: {line}");
+        } else {
+            println!("{node}: {} bytes of metrics, in summary.json", line.len());
+        }
     }
     for (node, notes) in &s.frame_metrics {
         let parts: Vec<String> = notes
@@ -644,6 +650,12 @@ pub(crate) fn print_summary(s: &RunSummary, secs: f64, profile: bool) {
             .collect();
         println!("{node} per frame, mean (min–max): {}", parts.join(", "));
     }
+    let per_node: Vec<String> = s
+        .timings
+        .iter()
+        .map(|(node, t)| format!("{node} {:.2}", t.mean_ms))
+        .collect();
+    println!("mean ms per frame: {}", per_node.join(" · "));
     if profile {
         println!(
             "{:<24} {:>7} {:>10} {:>10} {:>10}",

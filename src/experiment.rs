@@ -44,16 +44,18 @@ fn flatten(prefix: &str, v: &Json, out: &mut BTreeMap<String, f64>) {
 /// when present, else the evaluators' top-level numbers; at most `max`.
 pub fn headline_keys(keys: &[&String], max: usize) -> Vec<String> {
     let rank = |k: &str| -> Option<usize> {
-        let last = k.rsplit('.').next().unwrap_or(k);
-        let depth = k.matches('.').count();
-        match last {
-            "accuracy" if depth == 1 => Some(0),
-            "macro_f1" | "f1" if depth == 1 => Some(1),
-            "macro_precision" | "precision" if depth == 1 => Some(2),
-            "macro_recall" | "recall" if depth == 1 => Some(3),
-            "mean_iou" | "clustering_accuracy" | "ari" | "iou" if depth == 1 => Some(4),
-            "f1" => Some(5),
-            _ if depth == 1 => Some(6),
+        // `node.rest`: what the evaluator called it.
+        let rest = k.split_once('.').map_or(k, |(_, r)| r);
+        match rest {
+            "accuracy" => Some(0),
+            "macro.f1" | "macro_f1" | "f1" => Some(1),
+            "macro.precision" | "macro_precision" | "precision" => Some(2),
+            "macro.recall" | "macro_recall" | "recall" => Some(3),
+            "mean_iou" | "mean_best_iou" | "clustering_accuracy" | "ari" | "iou" | "mota" => {
+                Some(4)
+            }
+            r if r.ends_with(".f1") => Some(5),
+            r if !r.contains('.') => Some(6),
             _ => None,
         }
     };
@@ -123,6 +125,46 @@ pub fn cell(x: f64) -> String {
     }
 }
 
+/// The evaluators' headline scores and per-class table of one run, for the terminal.
+pub fn score_table(graph: &CheckedGraph, summary: &RunSummary) -> String {
+    let mut out = String::new();
+    for n in graph
+        .nodes
+        .iter()
+        .filter(|n| n.plugin.starts_with("evaluate."))
+    {
+        let Some(m) = summary.metrics.get(&n.id) else {
+            continue;
+        };
+        let mut flat = BTreeMap::new();
+        flatten(&n.id, m, &mut flat);
+        let keys: Vec<&String> = flat.keys().collect();
+        let head = headline_keys(&keys, 8);
+        out += &format!("{} ({})\n", n.id, n.plugin);
+        for k in head.iter().filter(|k| !k.contains(".per_class.")) {
+            let short = k.split_once('.').map_or(k.as_str(), |(_, r)| r);
+            out += &format!("  {short:<28} {}\n", cell(flat[k]));
+        }
+        if let Some(pc) = m.get("per_class").and_then(Json::as_object) {
+            out += &format!(
+                "  {:<14} {:>9} {:>9} {:>9} {:>9}\n",
+                "class", "precision", "recall", "f1", "support"
+            );
+            for (class, v) in pc {
+                let f = |key: &str| v.get(key).and_then(Json::as_f64).map_or("–".into(), cell);
+                out += &format!(
+                    "  {class:<14} {:>9} {:>9} {:>9} {:>9}\n",
+                    f("precision"),
+                    f("recall"),
+                    f("f1"),
+                    f("support")
+                );
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -139,7 +181,7 @@ mod tests {
     fn headline_keys_put_accuracy_first() {
         let keys: Vec<String> = [
             "recog.per_class.tee.f1",
-            "recog.macro_f1",
+            "recog.macro.f1",
             "recog.accuracy",
             "recog.objects",
             "recog.per_class.tee.recall",
@@ -153,7 +195,7 @@ mod tests {
             h,
             [
                 "recog.accuracy",
-                "recog.macro_f1",
+                "recog.macro.f1",
                 "recog.per_class.tee.f1",
                 "recog.objects"
             ]
