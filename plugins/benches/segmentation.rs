@@ -12,8 +12,9 @@ use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use flow_core::cloud::PointCloud;
-use flow_plugins::cluster::{Border, dbscan, euclidean_clusters};
-use flow_plugins::filter::voxel_grid;
+use flow_plugins::cluster::{Border, auto_eps, dbscan, euclidean_clusters};
+use flow_plugins::filter::{GroundConfig, GroundMethod, ground_split, voxel_grid};
+use flow_plugins::geom::SpatialIndex;
 use flow_plugins::segment::{RansacConfig, ransac_plane};
 
 const SHARED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/reference");
@@ -74,6 +75,31 @@ fn bench(c: &mut Criterion) {
     g.bench_function("euclidean_5mm_bin_scene_nofloor", |b| {
         b.iter(|| euclidean_clusters(black_box(&nofloor.points), 0.005, 50, 10_000_000))
     });
+    g.bench_function("dbscan_auto_eps_min40_bin_scene_nofloor", |b| {
+        b.iter(|| {
+            let index = SpatialIndex::new(black_box(&nofloor.points));
+            auto_eps(&index, &nofloor.points, 40)
+        })
+    });
+    if let (Some(lidar), Some(noground)) = (
+        load(&Path::new(SHARED).join("lidar_frame.pcd")),
+        load(&Path::new(SHARED).join("lidar_frame_noground.pcd")),
+    ) {
+        let cfg = GroundConfig {
+            method: GroundMethod::Grid,
+            threshold: 0.2,
+            cell: 1.0,
+            max_slope_deg: 15.0,
+            max_step: 0.15,
+            sensor_height: None,
+        };
+        g.bench_function("ground_grid_1m_lidar_frame", |b| {
+            b.iter(|| ground_split(black_box(&lidar), &cfg).expect("ground"))
+        });
+        g.bench_function("euclidean_0.5m_lidar_noground", |b| {
+            b.iter(|| euclidean_clusters(black_box(&noground.points), 0.5, 1, usize::MAX))
+        });
+    }
     g.finish();
 }
 

@@ -3,11 +3,14 @@
 //! Neighbourhoods are queried on demand (core-point detection counts only, in parallel;
 //! expansion re-queries core points), so memory stays proportional to the cloud, not to
 //! the total neighbour count that Open3D precomputes.
+//!
+//! `eps_m: auto` picks the radius from the knee of the sorted k-distance curve (see
+//! [`auto_eps`]) and notes the value chosen as `eps_m` in the frame metrics.
 
 use flow_core::prelude::*;
 use rayon::prelude::*;
 
-use crate::geom::SpatialIndex;
+use crate::geom::{self, SpatialIndex};
 
 /// What happens to border points (non-core points within `eps_m` of a core point).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, JsonSchema)]
@@ -20,13 +23,33 @@ pub enum Border {
     Exclude,
 }
 
+/// The word `auto`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum AutoWord {
+    /// Chosen per frame from the data.
+    Auto,
+}
+
+/// DBSCAN's radius: metres, or `auto`.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, JsonSchema)]
+#[serde(untagged)]
+pub enum Eps {
+    /// A fixed radius, metres.
+    Metres(f64),
+    /// From the knee of each frame's k-distance curve ([`auto_eps`]).
+    Auto(AutoWord),
+}
+
 /// Parameters of `cluster.dbscan`.
 #[derive(Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DbscanParams {
     /// Neighbourhood radius; neighbours are strictly closer than this (Open3D's `eps`).
+    /// `auto`: per frame, the knee of the sorted distances to the (`min_points` − 1)-th
+    /// neighbour, noted as `eps_m`.
     #[schemars(extend("unit" = "m", "exclusiveMinimum" = 0.0))]
-    pub eps_m: f64,
+    pub eps_m: Eps,
     /// A point is a core point when at least this many points, itself included, lie
     /// within `eps_m` (Open3D's `min_points`).
     #[schemars(range(min = 1))]
@@ -38,13 +61,12 @@ pub struct DbscanParams {
 
 impl Params for DbscanParams {
     fn validate(&self) -> Vec<ParamIssue> {
-        if self.eps_m.is_finite() && self.eps_m > 0.0 {
-            Vec::new()
-        } else {
-            vec![ParamIssue::new(
+        match self.eps_m {
+            Eps::Metres(e) if !(e.is_finite() && e > 0.0) => vec![ParamIssue::new(
                 "eps_m",
-                "must be a positive number of metres",
-            )]
+                "must be a positive number of metres or `auto`",
+            )],
+            _ => Vec::new(),
         }
     }
 }
@@ -59,7 +81,8 @@ impl Plugin for Dbscan {
     }
     fn doc(&self) -> &'static str {
         "DBSCAN as Open3D's cluster_dbscan (min_points counts the point itself; clusters in \
-         order of their lowest seed index; noise is no object)"
+         order of their lowest seed index; noise is no object); `eps_m: auto` takes the knee \
+         of the sorted k-distance curve and notes it"
     }
     fn inputs(&self) -> Vec<PortSpec> {
         super::ports().0
@@ -68,20 +91,88 @@ impl Plugin for Dbscan {
         super::ports().1
     }
     fn build(&self, p: DbscanParams, _: &BuildContext) -> Result<BuiltNode, String> {
-        Ok(BuiltNode::Stateless(Box::new(DbscanNode(p))))
+        Ok(BuiltNode::Stateless(Box::new(DbscanNode(
+            p,
+            super::Warned::default(),
+        ))))
     }
 }
 
-struct DbscanNode(DbscanParams);
+struct DbscanNode(DbscanParams, super::Warned);
 
 impl Node for DbscanNode {
-    fn process(&self, _: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
+    fn process(&self, ctx: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
         let p = &self.0;
         let cloud = inputs.cloud("cloud")?;
-        let labels = dbscan(&cloud.points, p.eps_m, p.min_points, p.border);
-        let clusters = group_labels(&labels);
-        Ok(super::outputs(cloud, clusters))
+        let pts = &cloud.points;
+        let tree = SpatialIndex::new(pts);
+        let (eps, auto) = match p.eps_m {
+            Eps::Metres(e) => (Some(e), false),
+            Eps::Auto(_) => (auto_eps(&tree, pts, p.min_points), true),
+        };
+        let Some(eps) = eps else {
+            // `auto` on too few points: no point has min_points − 1 neighbours; all noise.
+            return Ok(super::outputs(cloud, Vec::new()).note("eps_m", 0.0));
+        };
+        let spacing = super::check_scale(ctx.node_id, &tree, pts, "eps_m", eps, &self.1);
+        let index = tree.with_radius_grid(pts, eps);
+        let labels = dbscan_indexed(&index, pts, eps, p.min_points, p.border);
+        let mut out = super::outputs(cloud, group_labels(&labels));
+        if let Some(s) = spacing {
+            out = out.note("spacing_m", s);
+        }
+        if auto {
+            out = out.note("eps_m", eps);
+        }
+        Ok(out)
     }
+}
+
+/// Points sampled for the k-distance curve of [`auto_eps`].
+const AUTO_SAMPLES: usize = 20_000;
+
+/// DBSCAN's radius for `min_points` from the data: the knee of the sorted k-distance
+/// curve (Ester et al.'s heuristic), `k = min_points − 1` other points (at least 1), so
+/// that a point at the knee is just a core point.
+///
+/// The curve is the ascending distance from each point of a deterministic sample (every
+/// `⌈n / 20000⌉`-th finite point) to its k-th nearest other point. The top 0.5 % is
+/// trimmed (isolated outliers would otherwise flatten the rest of the curve), both axes are
+/// scaled to `[0, 1]`, and the knee is the sample farthest below the chord from the first
+/// to the last value (the "kneedle" criterion). The radius returned is a hair (10⁻⁶
+/// relative) above the knee's distance, since neighbours must be strictly closer (and at
+/// least 1 nm).
+/// `None` when no point has k others.
+pub fn auto_eps(index: &SpatialIndex, points: &[[f32; 3]], min_points: usize) -> Option<f64> {
+    let k = min_points.saturating_sub(1).max(1);
+    let d = geom::k_distances(index, points, k, AUTO_SAMPLES);
+    let knee = knee(&d)?;
+    // All points identical: any tiny radius holds them together.
+    Some((knee * (1.0 + 1e-6)).max(1e-9))
+}
+
+/// The knee of an ascending curve (see [`auto_eps`]); `None` when it is empty.
+fn knee(d: &[f64]) -> Option<f64> {
+    let m = d.len();
+    if m == 0 {
+        return None;
+    }
+    let keep = (m - m / 200).max(1);
+    let d = &d[..keep];
+    let (lo, hi) = (d[0], d[keep - 1]);
+    if keep < 3 || hi <= lo {
+        return Some(hi);
+    }
+    let mut best = (f64::NEG_INFINITY, hi);
+    for (i, &v) in d.iter().enumerate() {
+        let x = i as f64 / (keep - 1) as f64;
+        let y = (v - lo) / (hi - lo);
+        // Distance below the chord y = x, up to the constant 1/√2.
+        if x - y > best.0 {
+            best = (x - y, v);
+        }
+    }
+    Some(best.1)
 }
 
 /// DBSCAN labels of `points`: `0..C` in order of each cluster's lowest core index, `-1`
@@ -89,6 +180,17 @@ impl Node for DbscanNode {
 /// min_points)` with `Border::First`.
 pub fn dbscan(points: &[[f32; 3]], eps: f64, min_points: usize, border: Border) -> Vec<i32> {
     let index = SpatialIndex::for_radius(points, eps);
+    dbscan_indexed(&index, points, eps, min_points, border)
+}
+
+/// [`dbscan`] over an index already built on the finite points of `points`.
+pub fn dbscan_indexed(
+    index: &SpatialIndex,
+    points: &[[f32; 3]],
+    eps: f64,
+    min_points: usize,
+    border: Border,
+) -> Vec<i32> {
     let valid = index.indices();
     let mut core = vec![false; points.len()];
     let flags: Vec<bool> = valid
@@ -213,5 +315,115 @@ mod tests {
         );
         assert!(group_labels(&[-1, -1]).is_empty());
         assert_eq!(group_labels(&[1, -1, 0, 1]), vec![vec![2], vec![0, 3]]);
+    }
+
+    /// A 3-D lattice block of `n³` points at `step`, from `c`.
+    fn block(c: [f32; 3], n: usize, step: f32) -> Vec<[f32; 3]> {
+        let mut v = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                for k in 0..n {
+                    v.push([
+                        c[0] + i as f32 * step,
+                        c[1] + j as f32 * step,
+                        c[2] + k as f32 * step,
+                    ]);
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn auto_eps_takes_the_knee_between_cluster_spacing_and_noise() {
+        // Three 1 cm lattice blocks and 60 scattered noise points ~0.3 m apart.
+        let mut pts = block([0.0; 3], 8, 0.01);
+        pts.extend(block([1.0, 0.0, 0.0], 8, 0.01));
+        pts.extend(block([0.0, 1.0, 0.0], 6, 0.01));
+        for i in 0..60 {
+            let t = i as f32;
+            pts.push([
+                2.0 + (t * 0.37).sin() * 0.8,
+                2.0 + (t * 0.91).cos() * 0.8,
+                t * 0.05,
+            ]);
+        }
+        let index = SpatialIndex::new(&pts);
+        let eps = auto_eps(&index, &pts, 5).unwrap();
+        // The 4th neighbour inside a block is at 1 cm (edges) or √2 cm; noise is far.
+        assert!((0.01..0.05).contains(&eps), "{eps}");
+        let labels = dbscan(&pts, eps, 5, Border::First);
+        let groups = group_labels(&labels);
+        assert_eq!(groups.len(), 3);
+        assert_eq!(
+            groups.iter().map(Vec::len).collect::<Vec<_>>(),
+            vec![512, 512, 216]
+        );
+        assert!(labels[1240..].iter().all(|&l| l == -1));
+        // Degenerate clouds: no eps without k neighbours; identical points cluster.
+        assert_eq!(auto_eps(&SpatialIndex::new(&[]), &[], 5), None);
+        let one = [[0.0f32; 3]];
+        assert_eq!(auto_eps(&SpatialIndex::new(&one), &one, 5), None);
+        let same = [[1.0f32; 3]; 30];
+        let e = auto_eps(&SpatialIndex::new(&same), &same, 5).unwrap();
+        assert!(e > 0.0);
+        assert_eq!(dbscan(&same, e, 5, Border::First), vec![0; 30]);
+    }
+
+    #[test]
+    fn the_node_accepts_auto_and_notes_the_radius() {
+        use flow_core::testkit::TestNode;
+        let mut pts = block([0.0; 3], 6, 0.01);
+        pts.extend(block([1.0, 0.0, 0.0], 6, 0.01));
+        let v = Value::from(PointCloud::from_points(pts));
+        let mut node = TestNode::build(
+            &Dbscan,
+            "objects",
+            serde_json::json!({"eps_m": "auto", "min_points": 4}),
+        )
+        .unwrap();
+        let out = node.run(&[("cloud", &v)]).unwrap();
+        let eps = out.notes()["eps_m"].as_f64().unwrap();
+        assert!((0.01..0.02).contains(&eps), "{eps}");
+        assert_eq!(out.notes()["clusters"], serde_json::json!(2.0));
+        assert!((out.notes()["spacing_m"].as_f64().unwrap() - 0.01).abs() < 1e-6);
+        // A fixed radius still parses; a bad word or a negative radius does not.
+        assert!(
+            TestNode::build(
+                &Dbscan,
+                "o",
+                serde_json::json!({"eps_m": 0.02, "min_points": 4})
+            )
+            .is_ok()
+        );
+        assert!(
+            TestNode::build(
+                &Dbscan,
+                "o",
+                serde_json::json!({"eps_m": "big", "min_points": 4})
+            )
+            .is_err()
+        );
+        assert!(
+            TestNode::build(
+                &Dbscan,
+                "o",
+                serde_json::json!({"eps_m": -1.0, "min_points": 4})
+            )
+            .is_err()
+        );
+        // A radius below the spacing warns (once) and shatters, but does not fail.
+        let mut fine = TestNode::build(
+            &Dbscan,
+            "o",
+            serde_json::json!({"eps_m": 0.005, "min_points": 2}),
+        )
+        .unwrap();
+        let out = fine.run(&[("cloud", &v)]).unwrap();
+        assert_eq!(out.notes()["clusters"], serde_json::json!(0.0));
+        // Empty input: no clusters, no panic.
+        let e = Value::from(PointCloud::default());
+        let out = node.run(&[("cloud", &e)]).unwrap();
+        assert_eq!(out.notes()["clusters"], serde_json::json!(0.0));
     }
 }

@@ -5,17 +5,64 @@
 mod dbscan;
 mod euclidean;
 
-pub use dbscan::{Border, Dbscan, DbscanParams, dbscan};
-pub use euclidean::{Euclidean, EuclideanParams, euclidean_clusters};
+pub use dbscan::{AutoWord, Border, Dbscan, DbscanParams, Eps, auto_eps, dbscan, dbscan_indexed};
+pub use euclidean::{
+    Euclidean, EuclideanParams, Oversize, euclidean_clusters, euclidean_clusters_with,
+};
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use flow_core::prelude::*;
+
+use crate::geom::{self, SpatialIndex};
 
 /// Registers the cluster family.
 pub fn register(r: &mut Registry) {
     r.add(Dbscan);
     r.add(Euclidean);
+}
+
+/// Points sampled for the spacing check.
+const SPACING_SAMPLES: usize = 1000;
+
+/// Which of a node's warnings were given already (each at most once per run).
+#[derive(Default)]
+struct Warned {
+    unit: AtomicBool,
+    spacing: AtomicBool,
+}
+
+/// The sanity checks of a clusterer's radius (user needs 1): warns once per node, through
+/// `tracing`, when the cloud looks like millimetres (median range beyond 100 m) and when
+/// `radius` is below 1.5 × the median nearest-neighbour spacing (what an upstream voxel
+/// leaf makes it): clusters then shatter. Returns the median spacing, for the notes.
+fn check_scale(
+    node: &str,
+    index: &SpatialIndex,
+    points: &[[f32; 3]],
+    what: &str,
+    radius: f64,
+    warned: &Warned,
+) -> Option<f64> {
+    if !warned.unit.load(Ordering::Relaxed)
+        && let Some(r) = geom::median_range(points, SPACING_SAMPLES)
+        && r > 100.0
+        && !warned.unit.swap(true, Ordering::Relaxed)
+    {
+        tracing::warn!(
+            "node `{node}`: half the points lie beyond {r:.0} from the origin; coordinates in \
+             millimetres? `{what}` is in metres"
+        );
+    }
+    let spacing = geom::median_spacing(index, points, SPACING_SAMPLES)?;
+    if radius < 1.5 * spacing && !warned.spacing.swap(true, Ordering::Relaxed) {
+        tracing::warn!(
+            "node `{node}`: `{what}` = {radius} m is below 1.5 × the median point spacing \
+             {spacing:.4} m (an upstream voxel leaf?): clusters will shatter"
+        );
+    }
+    Some(spacing)
 }
 
 /// The `objects` output of a clusterer: one object per cluster, in the given order.

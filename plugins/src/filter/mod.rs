@@ -1,11 +1,14 @@
-//! Filters: drop invalid points, crop to a box, voxel-grid downsampling, outlier removal.
+//! Filters: drop invalid points, crop to a box, voxel-grid downsampling, outlier removal,
+//! lidar ground removal.
 
 mod finite;
+mod ground;
 mod outlier;
 mod passthrough;
 mod voxel_grid;
 
 pub use finite::{Finite, keep_finite};
+pub use ground::{Ground, GroundConfig, GroundMethod, GroundParams, GroundSplit, ground_split};
 pub use outlier::{
     RadiusOutlier, RadiusOutlierParams, StatisticalOutlier, StatisticalOutlierParams,
     radius_outlier, statistical_outlier,
@@ -22,4 +25,5 @@ pub fn register(r: &mut Registry) {
     r.add(VoxelGrid);
     r.add(StatisticalOutlier);
     r.add(RadiusOutlier);
+    r.add(Ground);
 }

@@ -191,6 +191,20 @@ impl SpatialIndex {
         s
     }
 
+    /// The same index, tuned for radius queries of at most `radius` (see
+    /// [`SpatialIndex::for_radius`]); `points` must be the cloud it was built from.
+    pub fn with_radius_grid(mut self, points: &[[f32; 3]], radius: f64) -> SpatialIndex {
+        self.grid = Grid::new(points, &self.indices, radius);
+        self
+    }
+
+    /// As [`SpatialIndex::for_radius`], over the points at `subset` only.
+    pub fn for_radius_subset(points: &[[f32; 3]], subset: &[usize], radius: f64) -> SpatialIndex {
+        let mut s = Self::from_subset(points, subset);
+        s.grid = Grid::new(points, &s.indices, radius);
+        s
+    }
+
     /// Number of indexed (finite) points.
     pub fn len(&self) -> usize {
         self.indices.len()
@@ -346,6 +360,177 @@ pub fn fit_plane(points: &[[f32; 3]], indices: &[usize]) -> Option<[f64; 4]> {
     plane.iter().all(|v| v.is_finite()).then_some(plane)
 }
 
+/// Connected components of the points of `index` (each indexed point once): seeds in
+/// the order of [`SpatialIndex::indices`], breadth-first growth through neighbours strictly closer than
+/// `radius`. Each component lists cloud indices in the order they were reached (seed
+/// first); components come in the order of their seeds.
+pub fn connected_components(
+    index: &SpatialIndex,
+    points: &[[f32; 3]],
+    radius: f64,
+) -> Vec<Vec<usize>> {
+    let mut seen = vec![false; points.len()];
+    let mut out = Vec::new();
+    let mut nb = Vec::new();
+    for &seed in index.indices() {
+        if seen[seed] {
+            continue;
+        }
+        seen[seed] = true;
+        let mut queue = vec![seed];
+        let mut head = 0;
+        while head < queue.len() {
+            index.within(&points[queue[head]], radius, &mut nb);
+            for &j in &nb {
+                if !seen[j] {
+                    seen[j] = true;
+                    queue.push(j);
+                }
+            }
+            head += 1;
+        }
+        out.push(queue);
+    }
+    out
+}
+
+/// Sorted distances from (up to `max_samples`) indexed points to their `k`-th nearest
+/// other indexed point, ascending. The sample takes every `⌈n / max_samples⌉`-th point in
+/// index order, so it is deterministic. Points with fewer than `k` others are left out.
+pub fn k_distances(
+    index: &SpatialIndex,
+    points: &[[f32; 3]],
+    k: usize,
+    max_samples: usize,
+) -> Vec<f64> {
+    use rayon::prelude::*;
+    let ids = index.indices();
+    if ids.is_empty() || k == 0 || max_samples == 0 {
+        return Vec::new();
+    }
+    let stride = ids.len().div_ceil(max_samples);
+    let sample: Vec<usize> = ids.iter().copied().step_by(stride).collect();
+    let mut d: Vec<f64> = sample
+        .par_iter()
+        .map_init(Vec::new, |nb, &i| {
+            index.nearest(&points[i], k + 1, nb);
+            // The query itself comes first (or a duplicate at distance 0, the same value).
+            (nb.len() > k).then(|| nb[k].distance)
+        })
+        .collect::<Vec<Option<f64>>>()
+        .into_iter()
+        .flatten()
+        .collect();
+    d.sort_by(f64::total_cmp);
+    d
+}
+
+/// The median distance from a point to its nearest other point, over a deterministic
+/// sample of at most `max_samples` points (see [`k_distances`]); `None` with fewer than
+/// two indexed points. Over a voxel-grid output it is about the leaf.
+pub fn median_spacing(
+    index: &SpatialIndex,
+    points: &[[f32; 3]],
+    max_samples: usize,
+) -> Option<f64> {
+    let d = k_distances(index, points, 1, max_samples);
+    (!d.is_empty()).then(|| d[d.len() / 2])
+}
+
+/// Two unit vectors `u`, `v` that with the unit normal `n` form a right-handed
+/// orthonormal frame `(u, v, n)`; deterministic for a given `n`.
+pub fn plane_basis(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+    let n = Vector3::from(n);
+    // Start from the world axis least aligned with the normal.
+    let a = if n[0].abs() <= n[1].abs() && n[0].abs() <= n[2].abs() {
+        Vector3::x()
+    } else if n[1].abs() <= n[2].abs() {
+        Vector3::y()
+    } else {
+        Vector3::z()
+    };
+    let u = (a - n * n.dot(&a)).normalize();
+    let v = n.cross(&u);
+    ([u[0], u[1], u[2]], [v[0], v[1], v[2]])
+}
+
+/// The convex hull of 2-D points by Andrew's monotone chain: indices of the hull
+/// vertices, counter-clockwise, starting at the lowest-x (then lowest-y) point, without
+/// collinear points. Non-finite points are ignored; fewer than 3 vertices when the points
+/// are all collinear (or fewer than 3).
+pub fn convex_hull_2d(pts: &[[f64; 2]]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..pts.len())
+        .filter(|&i| pts[i][0].is_finite() && pts[i][1].is_finite())
+        .collect();
+    order.sort_by(|&a, &b| {
+        pts[a][0]
+            .total_cmp(&pts[b][0])
+            .then(pts[a][1].total_cmp(&pts[b][1]))
+            .then(a.cmp(&b))
+    });
+    order.dedup_by(|a, b| pts[*a] == pts[*b]);
+    if order.len() < 3 {
+        return order;
+    }
+    let cross = |o: usize, a: usize, b: usize| {
+        (pts[a][0] - pts[o][0]) * (pts[b][1] - pts[o][1])
+            - (pts[a][1] - pts[o][1]) * (pts[b][0] - pts[o][0])
+    };
+    let mut hull: Vec<usize> = Vec::with_capacity(2 * order.len());
+    // Lower chain, left to right.
+    for &p in &order {
+        while hull.len() >= 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0 {
+            hull.pop();
+        }
+        hull.push(p);
+    }
+    // Upper chain, right to left; never pops into the lower chain.
+    let floor = hull.len() + 1;
+    for &p in order.iter().rev().skip(1) {
+        while hull.len() >= floor && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0 {
+            hull.pop();
+        }
+        hull.push(p);
+    }
+    // The last point closes the loop on the first.
+    hull.pop();
+    hull
+}
+
+/// True when `q` lies inside or on the boundary of the convex polygon `poly`
+/// (counter-clockwise, as [`convex_hull_2d`] gives it); false for fewer than 3 vertices.
+pub fn in_convex_polygon(poly: &[[f64; 2]], q: [f64; 2]) -> bool {
+    if poly.len() < 3 {
+        return false;
+    }
+    (0..poly.len()).all(|i| {
+        let a = poly[i];
+        let b = poly[(i + 1) % poly.len()];
+        (b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0]) >= 0.0
+    })
+}
+
+/// The median distance of the finite points from the origin, over a deterministic sample
+/// (every `⌈n / max_samples⌉`-th finite point); `None` without finite points. A unit check:
+/// no sensor of ours has half its points beyond 100 m, so a larger value means millimetres.
+pub fn median_range(points: &[[f32; 3]], max_samples: usize) -> Option<f64> {
+    let finite: Vec<&[f32; 3]> = points
+        .iter()
+        .filter(|p| flow_core::cloud::is_finite(p))
+        .collect();
+    if finite.is_empty() || max_samples == 0 {
+        return None;
+    }
+    let stride = finite.len().div_ceil(max_samples);
+    let mut r: Vec<f64> = finite
+        .iter()
+        .step_by(stride)
+        .map(|p| Vector3::from(to_f64(p)).norm())
+        .collect();
+    r.sort_by(f64::total_cmp);
+    Some(r[r.len() / 2])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -451,5 +636,79 @@ mod tests {
                 .grid
                 .is_none()
         );
+    }
+
+    #[test]
+    fn convex_hull_and_polygon_test() {
+        // A square with interior, edge-midpoint and duplicate points.
+        let pts = [
+            [0.0, 0.0],
+            [1.0, 0.0],
+            [0.5, 0.5],
+            [1.0, 1.0],
+            [0.5, 0.0],
+            [0.0, 1.0],
+            [1.0, 1.0],
+            [f64::NAN, 0.0],
+        ];
+        let hull = convex_hull_2d(&pts);
+        assert_eq!(hull, vec![0, 1, 3, 5]);
+        let poly: Vec<[f64; 2]> = hull.iter().map(|&i| pts[i]).collect();
+        assert!(in_convex_polygon(&poly, [0.5, 0.5]));
+        assert!(in_convex_polygon(&poly, [1.0, 0.5]));
+        assert!(!in_convex_polygon(&poly, [1.01, 0.5]));
+        assert!(!in_convex_polygon(&poly[..2], [0.5, 0.0]));
+        // Collinear and tiny inputs give fewer than 3 vertices.
+        assert_eq!(
+            convex_hull_2d(&[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]).len(),
+            2
+        );
+        assert!(convex_hull_2d(&[]).is_empty());
+        assert_eq!(convex_hull_2d(&[[3.0, 3.0]; 4]).len(), 1);
+    }
+
+    #[test]
+    fn plane_basis_is_orthonormal_and_right_handed() {
+        for n in [
+            [0.0, 0.0, 1.0],
+            [1.0, 0.0, 0.0],
+            [0.6, 0.0, -0.8],
+            [0.48, 0.6, 0.64],
+        ] {
+            let (u, v) = plane_basis(n);
+            let (u, v, n) = (Vector3::from(u), Vector3::from(v), Vector3::from(n));
+            assert!(u.dot(&n).abs() < 1e-12 && v.dot(&n).abs() < 1e-12 && u.dot(&v).abs() < 1e-12);
+            assert!((u.norm() - 1.0).abs() < 1e-12 && (v.norm() - 1.0).abs() < 1e-12);
+            assert!((u.cross(&v) - n).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn components_k_distances_and_spacing() {
+        let mut pts: Vec<[f32; 3]> = (0..5).map(|i| [i as f32 * 0.01, 0.0, 0.0]).collect();
+        pts.push([f32::NAN; 3]);
+        pts.extend((0..3).map(|i| [1.0 + i as f32 * 0.01, 0.0, 0.0]));
+        let idx = SpatialIndex::for_radius(&pts, 0.015);
+        assert_eq!(
+            connected_components(&idx, &pts, 0.015),
+            vec![vec![0, 1, 2, 3, 4], vec![6, 7, 8]]
+        );
+        let sub = SpatialIndex::for_radius_subset(&pts, &[0, 1, 3, 4], 0.015);
+        assert_eq!(
+            connected_components(&sub, &pts, 0.015),
+            vec![vec![0, 1], vec![3, 4]]
+        );
+        let d = k_distances(&idx, &pts, 1, 100);
+        assert_eq!(d.len(), 8);
+        assert!(d.iter().all(|&v| (v - 0.01).abs() < 1e-6));
+        assert!((median_spacing(&idx, &pts, 3).unwrap() - 0.01).abs() < 1e-6);
+        // k larger than the cloud: no distances; one point: no spacing.
+        assert!(k_distances(&idx, &pts, 8, 100).is_empty());
+        assert!(median_spacing(&SpatialIndex::new(&[[0.0; 3]]), &[[0.0; 3]], 10).is_none());
+        assert_eq!(
+            median_range(&[[3.0, 4.0, 0.0], [f32::NAN; 3]], 10),
+            Some(5.0)
+        );
+        assert_eq!(median_range(&[], 10), None);
     }
 }

@@ -6,6 +6,8 @@
 //! `b` `c` `d` (unit normal, `a x + b y + c z + d = 0`), `inliers`, `inlier_ratio` and
 //! `iterations` in the run summary's frame metrics.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use flow_core::prelude::*;
 use rand::Rng;
 use rayon::prelude::*;
@@ -62,20 +64,76 @@ fn yes() -> bool {
 
 impl Params for RansacPlaneParams {
     fn validate(&self) -> Vec<ParamIssue> {
-        let mut v = Vec::new();
-        if !(self.threshold_m.is_finite() && self.threshold_m > 0.0) {
-            v.push(ParamIssue::new(
-                "threshold_m",
-                "must be a positive number of metres",
-            ));
+        validate_plane(self.threshold_m, self.axis)
+    }
+}
+
+/// The checks shared by the RANSAC-based plugins: a positive threshold, a usable axis.
+pub(crate) fn validate_plane(threshold_m: f64, axis: Option<[f64; 3]>) -> Vec<ParamIssue> {
+    let mut v = Vec::new();
+    if !(threshold_m.is_finite() && threshold_m > 0.0) {
+        v.push(ParamIssue::new(
+            "threshold_m",
+            "must be a positive number of metres",
+        ));
+    }
+    if let Some(a) = axis {
+        let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+        if !(n.is_finite() && n > 0.0) {
+            v.push(ParamIssue::new("axis", "must be a non-zero finite vector"));
         }
-        if let Some(a) = self.axis {
-            let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-            if !(n.is_finite() && n > 0.0) {
-                v.push(ParamIssue::new("axis", "must be a non-zero finite vector"));
-            }
+    }
+    v
+}
+
+/// The axis constraint of a [`RansacConfig`]: the unit axis and the cosine of the angle.
+pub(crate) fn axis_constraint(
+    axis: Option<[f64; 3]>,
+    max_angle_deg: f64,
+) -> Option<([f64; 3], f64)> {
+    axis.map(|a| {
+        let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+        (
+            [a[0] / n, a[1] / n, a[2] / n],
+            max_angle_deg.to_radians().cos(),
+        )
+    })
+}
+
+/// Warns once per node (through `tracing`) when a cloud looks like millimetres (median
+/// range beyond 100 m) or when a distance parameter exceeds 5 % of the cloud's diagonal
+/// (then nearly every point is an inlier: a unit mistake, as in Open3D#5998). 5 % rather
+/// than 1 %: the bin-picking floor threshold of 4 mm is already 1 % of its 0.4 m crop.
+pub(crate) fn warn_scale(
+    node: &str,
+    cloud: &PointCloud,
+    what: &str,
+    value: f64,
+    warned: &AtomicBool,
+) {
+    if warned.load(Ordering::Relaxed) {
+        return;
+    }
+    if let Some(r) = geom::median_range(&cloud.points, 2000)
+        && r > 100.0
+        && !warned.swap(true, Ordering::Relaxed)
+    {
+        tracing::warn!(
+            "node `{node}`: half the points lie beyond {r:.0} from the origin; coordinates in              millimetres? `{what}` and every distance parameter are in metres"
+        );
+        return;
+    }
+    if let Some((lo, hi)) = cloud.bounds() {
+        let diag = (0..3)
+            .map(|a| (hi[a] as f64 - lo[a] as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        if diag > 0.0 && value > 0.05 * diag && !warned.swap(true, Ordering::Relaxed) {
+            tracing::warn!(
+                "node `{node}`: `{what}` = {value} m is {:.0} % of the cloud's extent                  ({diag:.3} m diagonal); nearly every point will count; wrong unit?",
+                100.0 * value / diag
+            );
         }
-        v
     }
 }
 
@@ -134,28 +192,25 @@ impl Plugin for RansacPlane {
         ]
     }
     fn build(&self, p: RansacPlaneParams, _: &BuildContext) -> Result<BuiltNode, String> {
-        Ok(BuiltNode::Stateless(Box::new(RansacNode(p))))
+        Ok(BuiltNode::Stateless(Box::new(RansacNode(
+            p,
+            AtomicBool::new(false),
+        ))))
     }
 }
 
-struct RansacNode(RansacPlaneParams);
+struct RansacNode(RansacPlaneParams, AtomicBool);
 
 impl Node for RansacNode {
     fn process(&self, ctx: &FrameContext, inputs: &Inputs) -> NodeResult<Outputs> {
         let p = &self.0;
         let cloud = inputs.cloud("cloud")?;
-        let axis = p.axis.map(|a| {
-            let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-            (
-                [a[0] / n, a[1] / n, a[2] / n],
-                p.max_angle_deg.to_radians().cos(),
-            )
-        });
+        warn_scale(ctx.node_id, cloud, "threshold_m", p.threshold_m, &self.1);
         let cfg = RansacConfig {
             threshold: p.threshold_m,
             max_iterations: p.max_iterations,
             probability: p.probability,
-            axis,
+            axis: axis_constraint(p.axis, p.max_angle_deg),
             refine: p.refine,
             seed: p.seed.unwrap_or(ctx.seed),
         };
@@ -261,15 +316,36 @@ const BATCH: usize = 32;
 /// in parallel batches but accepted strictly in draw order, so the result depends only
 /// on the seed.
 pub fn ransac_plane(cloud: &PointCloud, cfg: &RansacConfig) -> Option<PlaneFit> {
-    let valid = cloud.valid_indices();
+    ransac_plane_among(
+        &cloud.points,
+        &cloud.valid_indices(),
+        cloud.viewpoint.origin,
+        cfg,
+    )
+}
+
+/// [`ransac_plane`] over the points of `points` at `subset` (non-finite ones skipped),
+/// the normal (without an axis) oriented towards `viewpoint`. Inlier indices are indices
+/// into `points`, in the order of `subset` (ascending when `subset` is).
+pub fn ransac_plane_among(
+    points: &[[f32; 3]],
+    subset: &[usize],
+    viewpoint: [f32; 3],
+    cfg: &RansacConfig,
+) -> Option<PlaneFit> {
+    let valid: Vec<usize> = subset
+        .iter()
+        .copied()
+        .filter(|&i| points.get(i).is_some_and(flow_core::cloud::is_finite))
+        .collect();
     let n = valid.len();
     if n < 3 {
         return None;
     }
     let soa = Soa {
-        x: valid.iter().map(|&i| cloud.points[i][0]).collect(),
-        y: valid.iter().map(|&i| cloud.points[i][1]).collect(),
-        z: valid.iter().map(|&i| cloud.points[i][2]).collect(),
+        x: valid.iter().map(|&i| points[i][0]).collect(),
+        y: valid.iter().map(|&i| points[i][1]).collect(),
+        z: valid.iter().map(|&i| points[i][2]).collect(),
     };
     let thr = cfg.threshold as f32;
     let log_p = (1.0 - cfg.probability).ln();
@@ -278,7 +354,7 @@ pub fn ransac_plane(cloud: &PointCloud, cfg: &RansacConfig) -> Option<PlaneFit> 
     let (mut iterations, mut skipped) = (0usize, 0usize);
     let mut k = f64::MAX;
     let mut best: Option<(Plane32, usize)> = None;
-    let pt = |j: usize| &cloud.points[valid[j]];
+    let pt = |j: usize| &points[valid[j]];
     'outer: while (iterations as f64) < k && iterations < cfg.max_iterations && skipped < max_skip {
         // Draw a batch of samples in order; degenerate ones become `None`.
         let batch: Vec<Option<Plane32>> = (0..BATCH)
@@ -346,7 +422,7 @@ pub fn ransac_plane(cloud: &PointCloud, cfg: &RansacConfig) -> Option<PlaneFit> 
     let flip = match cfg.axis {
         Some((ax, _)) => a * ax[0] + b * ax[1] + c * ax[2] < 0.0,
         None => {
-            let o = cloud.viewpoint.origin;
+            let o = viewpoint;
             a * o[0] as f64 + b * o[1] as f64 + c * o[2] as f64 + d < 0.0
         }
     };
