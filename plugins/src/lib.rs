@@ -4,6 +4,7 @@ use flow_core::registry::Registry;
 
 pub mod cluster;
 pub mod describe;
+pub mod evaluate;
 pub mod filter;
 pub mod geom;
 pub mod groundtruth;
@@ -18,5 +19,6 @@ pub fn register(registry: &mut Registry) {
     segment::register(registry);
     cluster::register(registry);
     describe::register(registry);
+    evaluate::register(registry);
     sim::register(registry);
 }
