@@ -1,6 +1,5 @@
 //! Helpers shared by the end-to-end tests.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
-
 #![allow(dead_code)]
 
 use std::path::Path;
