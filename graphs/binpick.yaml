@@ -2,23 +2,30 @@
 # (224 × 171 pixels, organized clouds in metres, camera frame: x right, y down, z forward).
 # Frames come from the built-in simulator; for recorded scans:
 #   flow run graphs/binpick.yaml --input ../shared/data/sample/binpick --truth ../shared/data/sample/binpick_gt
-# Stages so far: invalid returns dropped, crop to the bin's inside, the floor removed by an
+# Stages: invalid returns dropped, crop to the bin's inside, the floor removed by an
 # axis-constrained RANSAC plane, the parts split by DBSCAN (eps 8 mm, min 40: the study's
 # best setting for piled parts), normals oriented to the camera, VFH and ESF per part, a
-# PCA box per part, results written per frame. Classification and scoring join as their
-# plugins land.
+# random forest on VFH + ESF, a PCA box per part, the scores against the ground truth,
+# results written per frame.
+# On a fresh clone `flow run` trains the forest first on the `train` scenes (other
+# scenes than the test ones: each source draws its own) and keeps it under models/.
 flow: 1
 name: binpick
 seed: 7
 classes: [tee, elbow, straight, threaded]
 source: {plugin: sim.binpick, params: {scenes: 30, stacking: mixed}}
+train: {plugin: sim.binpick, params: {scenes: 180, stacking: mixed}}
 nodes:
-  - {id: finite,  plugin: filter.finite}
-  - {id: crop,    plugin: filter.passthrough, params: {x: [-0.14, 0.155], y: [-0.098, 0.098]}}
-  - {id: floor,   plugin: segment.ransac_plane, params: {threshold_m: 0.004, axis: [0, 0, 1], max_angle_deg: 10}}
-  - {id: objects, plugin: cluster.dbscan, in: floor.rest, params: {eps_m: 0.008, min_points: 40}}
-  - {id: normals, plugin: describe.normals, params: {k: 20, orient: viewpoint}}
-  - {id: vfh,     plugin: describe.vfh}
-  - {id: esf,     plugin: describe.esf}
-  - {id: boxes,   plugin: describe.obb}
-  - {id: out,     plugin: io.results, params: {dir: out/binpick}}
+  - {id: finite,   plugin: filter.finite}
+  - {id: crop,     plugin: filter.passthrough, params: {x: [-0.14, 0.155], y: [-0.098, 0.098]}}
+  - {id: floor,    plugin: segment.ransac_plane, params: {threshold_m: 0.004, axis: [0, 0, 1], max_angle_deg: 10}}
+  - {id: objects,  plugin: cluster.dbscan, in: floor.rest, params: {eps_m: 0.008, min_points: 40}}
+  - {id: normals,  plugin: describe.normals, params: {k: 20, orient: viewpoint}}
+  - {id: vfh,      plugin: describe.vfh}
+  - {id: esf,      plugin: describe.esf}
+  - {id: classify, plugin: classify.random_forest, params: {features: [vfh, esf], n_trees: 100}}
+  - {id: boxes,    plugin: describe.obb}
+  - {id: recognition,  plugin: evaluate.recognition}
+  - {id: segmentation, plugin: evaluate.segmentation}
+  - {id: box_scores,   plugin: evaluate.boxes}
+  - {id: out,      plugin: io.results, params: {dir: out/binpick}}

@@ -47,7 +47,7 @@ pub fn headline_keys(keys: &[&String], max: usize) -> Vec<String> {
         // `node.rest`: what the evaluator called it.
         let rest = k.split_once('.').map_or(k, |(_, r)| r);
         match rest {
-            "accuracy" => Some(0),
+            "accuracy" | "classification_accuracy" => Some(0),
             "macro.f1" | "macro_f1" | "f1" => Some(1),
             "macro.precision" | "macro_precision" | "precision" => Some(2),
             "macro.recall" | "macro_recall" | "recall" => Some(3),

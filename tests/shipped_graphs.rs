@@ -57,7 +57,7 @@ fn check_binpick(dir: &Path, frames: usize, files: &[(&str, &str)]) {
 fn binpick_runs_on_the_simulator() {
     let d = tempfile::tempdir().unwrap();
     let out = d.path().to_str().unwrap();
-    let o = flow(&[
+    let o = flow_binpick(&[
         "run",
         "graphs/binpick.yaml",
         "--set",
@@ -86,7 +86,7 @@ fn binpick_runs_on_the_recorded_sample_scenes() {
     let d = tempfile::tempdir().unwrap();
     let input = sample.join("binpick");
     let truth = sample.join("binpick_gt");
-    let o = flow(&[
+    let o = flow_binpick(&[
         "run",
         "graphs/binpick.yaml",
         "--input",
@@ -197,7 +197,7 @@ fn binpick_gives_empty_results_on_empty_all_nan_and_one_point_frames() {
     pcd_of(&input.join("b_empty.pcd"), 0, 1, [0.0; 3]);
     pcd_of(&input.join("c_one.pcd"), 1, 1, [0.0, 0.0, 0.4]);
     let out = d.path().join("out");
-    let o = flow(&[
+    let o = flow_binpick(&[
         "run",
         "graphs/binpick.yaml",
         "--input",

@@ -2,6 +2,7 @@
 
 use flow_core::registry::Registry;
 
+pub mod classify;
 pub mod cluster;
 pub mod describe;
 pub mod evaluate;
@@ -19,6 +20,7 @@ pub fn register(registry: &mut Registry) {
     segment::register(registry);
     cluster::register(registry);
     describe::register(registry);
+    classify::register(registry);
     evaluate::register(registry);
     sim::register(registry);
 }

@@ -17,7 +17,9 @@
 //! `TN` = everything else; accuracy `(TP + TN) / N`, precision `TP / (TP + FP)`, recall
 //! `TP / (TP + FN)`, F1 `2PR / (P + R)`; a 0/0 is `null`. Overall accuracy is the correct
 //! share of all entries: the diagonal plus unlabeled background (`[background][none]`)
-//! over `N`. Macro scores are the means over classes of the defined per-class values.
+//! over `N`; it charges the segmentation's misses and fragments too. The classifier
+//! alone is `classification_accuracy`: the diagonal over the objects that matched a true
+//! object and got a class (the true-class rows without the `none` column). Macro scores are the means over classes of the defined per-class values.
 //! True objects whose label is not one of the graph's classes are left out (counted).
 
 use flow_core::prelude::*;
@@ -271,6 +273,17 @@ pub fn confusion_metrics(matrix: &[Vec<u64>], names: &[String]) -> Metrics {
     m.insert("none_predicted".into(), json!(none_predicted));
     m.insert("false_positives".into(), json!(false_positives));
     m.insert("accuracy".into(), num(ratio(correct, total)));
+    // The classifier alone: among objects matched to a true object and given a class,
+    // the share given the right one (the study's recognition accuracy of segmented parts).
+    let labelled_matched: f64 = (0..n)
+        .flat_map(|r| (0..n).map(move |c| (r, c)))
+        .map(|(r, c)| cell(r, c))
+        .sum();
+    let diagonal: f64 = (0..n).map(|c| cell(c, c)).sum();
+    m.insert(
+        "classification_accuracy".into(),
+        num(ratio(diagonal, labelled_matched)),
+    );
     m.insert("per_class".into(), serde_json::Value::Object(per_class));
     m.insert(
         "macro".into(),
@@ -360,6 +373,17 @@ mod tests {
         assert!(close(get(&m, &["macro", "recall"]), macro_r));
         let macro_p = (0.96 + 0.9 + 50.0 / 52.0 + 45.0 / 48.0) / 4.0;
         assert!(close(get(&m, &["macro", "precision"]), macro_p));
+    }
+
+    #[test]
+    fn classification_accuracy_leaves_out_misses_and_background() {
+        let classes = names(&["a", "b"]);
+        // 7 of 9 matched and classified objects right; 3 misses and 5 background
+        // objects count against `accuracy` only.
+        let matrix = vec![vec![4, 1, 2], vec![1, 3, 1], vec![3, 2, 0]];
+        let m = confusion_metrics(&matrix, &classes);
+        assert!(close(get(&m, &["classification_accuracy"]), 7.0 / 9.0));
+        assert!(close(get(&m, &["accuracy"]), 7.0 / 17.0));
     }
 
     #[test]
