@@ -13,6 +13,8 @@ use serde_json::json;
 pub enum BenchOp {
     /// Read a point-cloud file, then write it as binary and as binary_compressed PCD.
     Io,
+    /// One PointNet Adam step on 32 random clouds of 1024 points, and batched inference.
+    Pointnet,
 }
 
 fn time<T>(reps: usize, mut f: impl FnMut() -> Result<T, String>) -> Result<Vec<f64>, String> {
@@ -42,9 +44,15 @@ fn emit(op: &str, data: &Path, mut ms: Vec<f64>, points: usize) {
     println!("{line}");
 }
 
-/// Runs a benchmark; returns the exit status.
-pub fn cmd_bench(op: BenchOp, file: &Path, reps: usize) -> i32 {
-    match run(op, file, reps) {
+/// Runs a benchmark; returns the exit status. `io` needs `file`; `pointnet` prints JSON
+/// lines with `json`, a short table otherwise.
+pub fn cmd_bench(op: BenchOp, file: Option<&Path>, reps: usize, json: bool) -> i32 {
+    let result = match (op, file) {
+        (BenchOp::Pointnet, _) => pointnet(reps, json),
+        (BenchOp::Io, Some(file)) => run(op, file, reps),
+        (BenchOp::Io, None) => Err("`flow bench io` needs a FILE".to_string()),
+    };
+    match result {
         Ok(()) => 0,
         Err(e) => {
             eprintln!("error: {e}");
@@ -55,6 +63,7 @@ pub fn cmd_bench(op: BenchOp, file: &Path, reps: usize) -> i32 {
 
 fn run(op: BenchOp, file: &Path, reps: usize) -> Result<(), String> {
     match op {
+        BenchOp::Pointnet => pointnet(reps, true),
         BenchOp::Io => {
             let cloud = io::read_cloud(file).map_err(|e| e.to_string())?;
             let n = cloud.len();
@@ -79,6 +88,48 @@ fn run(op: BenchOp, file: &Path, reps: usize) -> Result<(), String> {
             Ok(())
         }
     }
+}
+
+/// `flow bench pointnet`: the figures `shared/tools/peer-bench/pointnet_bench.py quick`
+/// prints, on the same batch shape (32 × 1024 points, 4 classes).
+fn pointnet(reps: usize, json: bool) -> Result<(), String> {
+    let (batch, points) = (32, 1024);
+    let t = flow_plugins::deep::pointnet::bench(batch, points, reps)?;
+    let stats = |mut ms: Vec<f64>, div: f64| {
+        ms.sort_by(f64::total_cmp);
+        let r = |x: f64| (x / div * 1000.0).round() / 1000.0;
+        (r(ms[ms.len() / 2]), r(ms[0]), r(ms[ms.len() - 1]), ms.len())
+    };
+    let threads = rayon::current_num_threads();
+    let rows = [
+        ("train_step", stats(t.train_step.clone(), 1.0)),
+        (
+            "inference_per_cloud",
+            stats(t.inference_batch.clone(), batch as f64),
+        ),
+        ("inference_batch", stats(t.inference_batch, 1.0)),
+    ];
+    for (op, (median, min, max, reps)) in rows {
+        if json {
+            let line = json!({
+                "tool": concat!("flow-", env!("CARGO_PKG_VERSION")),
+                "op": op,
+                "data": format!("random {batch}x{points} pts, k=4"),
+                "median_ms": median,
+                "min_ms": min,
+                "max_ms": max,
+                "reps": reps,
+                "threads": threads,
+                "params": t.parameters,
+            });
+            println!("{line}");
+        } else {
+            println!(
+                "{op:<20} median {median:>10.3} ms  (min {min:.3}, max {max:.3}, {reps} reps, {threads} threads)"
+            );
+        }
+    }
+    Ok(())
 }
 
 /// A fresh folder under the system temp folder.

@@ -167,8 +167,11 @@ enum Command {
         /// What to time.
         #[arg(value_enum)]
         op: crate::bench::BenchOp,
-        /// The input file.
-        file: PathBuf,
+        /// The input file (`io`).
+        file: Option<PathBuf>,
+        /// JSON lines (`pointnet`; `io` always prints them).
+        #[arg(long)]
+        json: bool,
         /// Timed repetitions after one warm-up.
         #[arg(long, default_value_t = 7)]
         reps: usize,
@@ -244,7 +247,12 @@ pub fn main_with(registry: Registry) -> i32 {
             seed,
             set,
         } => crate::sim::cmd_sim(&registry, &kind, &out, frames, seed, &set),
-        Command::Bench { op, file, reps } => crate::bench::cmd_bench(op, &file, reps),
+        Command::Bench {
+            op,
+            file,
+            reps,
+            json,
+        } => crate::bench::cmd_bench(op, file.as_deref(), reps, json),
         Command::Convert {
             input,
             output,

@@ -4,6 +4,7 @@ use flow_core::registry::Registry;
 
 pub mod classify;
 pub mod cluster;
+pub mod deep;
 pub mod describe;
 pub mod evaluate;
 pub mod filter;
@@ -12,6 +13,7 @@ pub mod groundtruth;
 pub mod io;
 pub mod segment;
 pub mod sim;
+pub mod track;
 
 /// Registers every built-in plugin.
 pub fn register(registry: &mut Registry) {
@@ -21,6 +23,8 @@ pub fn register(registry: &mut Registry) {
     cluster::register(registry);
     describe::register(registry);
     classify::register(registry);
+    deep::register(registry);
     evaluate::register(registry);
     sim::register(registry);
+    track::register(registry);
 }

@@ -13,6 +13,7 @@ mod matching;
 pub mod polytope;
 pub mod recognition;
 pub mod segmentation;
+pub mod tracking;
 
 pub use boxes::{Boxes, BoxesParams};
 pub use recognition::{Recognition, RecognitionParams};
@@ -28,6 +29,7 @@ pub fn register(r: &mut Registry) {
     r.add(Recognition);
     r.add(Segmentation);
     r.add(Boxes);
+    r.add(tracking::Tracking);
 }
 
 /// Per-frame results of a stateless evaluator, keyed by frame index.

@@ -26,6 +26,11 @@ pub struct BinpickParams {
     /// Applies the sensor noise model (range noise, flying pixels, dropouts).
     #[serde(default = "default_noise")]
     pub noise: bool,
+    /// Pixels seen at a larger incidence angle than this return nothing (NaN), degrees;
+    /// absent keeps every angle.
+    #[serde(default)]
+    #[schemars(range(min = 1.0, max = 90.0))]
+    pub grazing_limit_deg: Option<f64>,
 }
 
 fn default_scenes() -> usize {
@@ -47,6 +52,7 @@ impl Default for BinpickParams {
             stacking: default_stacking(),
             seed: None,
             noise: default_noise(),
+            grazing_limit_deg: None,
         }
     }
 }
@@ -118,7 +124,16 @@ pub fn render_scene(params: &BinpickParams, index: usize, seed: u64) -> SourceFr
     let (scene, camera, _) = build_scene(params, index, seed);
     let hits = tof::cast(&scene, &camera);
     let mut noise_rng = rng(effective_seed(params, index, seed) ^ 0x6E01_5E5E_ED00_0001);
-    let image = tof::expose(&hits, params.noise.then_some(&mut noise_rng));
+    let model = tof::SensorModel {
+        grazing_limit_deg: params.grazing_limit_deg.map(|g| g as f32),
+        ..tof::SensorModel::default()
+    };
+    let image = tof::expose_with(
+        &hits,
+        &tof::Intrinsics::PICO_FLEXX,
+        &model,
+        params.noise.then_some(&mut noise_rng),
+    );
     let class: Vec<i32> = image
         .instance
         .iter()

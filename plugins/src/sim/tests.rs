@@ -13,6 +13,7 @@ fn params(stacking: Stacking, noise: bool) -> BinpickParams {
         stacking,
         seed: None,
         noise,
+        grazing_limit_deg: None,
     }
 }
 
@@ -186,4 +187,18 @@ fn statistics_resemble_the_sample_scenes() {
     );
     assert!(fo > 0.85 && fs > 0.85);
     assert!((zs - zo).abs() < 0.004);
+}
+
+#[test]
+fn grazing_limit_invalidates_steep_pixels() {
+    let nan = |limit: Option<f64>| {
+        let p = BinpickParams {
+            grazing_limit_deg: limit,
+            ..params(Stacking::Piled, false)
+        };
+        let f = render_scene(&p, 0, 12);
+        f.cloud.points.iter().filter(|q| q[2].is_nan()).count()
+    };
+    let (all, limited) = (nan(None), nan(Some(60.0)));
+    assert!(limited > all, "{limited} vs {all}");
 }

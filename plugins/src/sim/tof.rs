@@ -4,6 +4,11 @@
 //! growing at grazing incidence as `1 / sqrt(max(cos θ, 0.25))`; about 1 % of all
 //! pixels become "flying pixels" at depth edges, with a depth between the foreground
 //! and the background and no instance; 0.5 % of the pixels are dropped at random.
+//! Optionally, pixels seen at an incidence angle beyond a limit return nothing (NaN),
+//! as a real sensor loses grazing returns.
+//!
+//! The image size and focal lengths come from [`Intrinsics`]; the constants below are
+//! those of the bin-picking camera (a PMD pico flexx).
 
 use parry3d::math::{Mat3, Vec3};
 use parry3d::query::{Ray, RayCast};
@@ -37,6 +42,76 @@ pub const DROPOUT: f64 = 0.005;
 /// Range noise sigma at normal incidence for a range, metres.
 pub fn range_sigma(range: f32) -> f32 {
     0.0005 + 0.0025 * range
+}
+
+/// Pinhole intrinsics and image size of a ToF camera.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Intrinsics {
+    /// Image width, pixels.
+    pub width: usize,
+    /// Image height, pixels.
+    pub height: usize,
+    /// Focal length along x, pixels.
+    pub fx: f32,
+    /// Focal length along y, pixels.
+    pub fy: f32,
+    /// Principal point x, pixels.
+    pub cx: f32,
+    /// Principal point y, pixels.
+    pub cy: f32,
+}
+
+impl Intrinsics {
+    /// The bin-picking camera: 224 × 171 pixels, 62° × 45°.
+    pub const PICO_FLEXX: Intrinsics = Intrinsics {
+        width: WIDTH,
+        height: HEIGHT,
+        fx: FX,
+        fy: FY,
+        cx: CX,
+        cy: CY,
+    };
+
+    /// A centred pinhole of `width` × `height` pixels spanning the given full fields of
+    /// view, degrees.
+    pub fn from_fov(width: usize, height: usize, hfov_deg: f32, vfov_deg: f32) -> Intrinsics {
+        let half = |n: usize| n as f32 / 2.0;
+        Intrinsics {
+            width,
+            height,
+            fx: half(width) / (hfov_deg.to_radians() / 2.0).tan(),
+            fy: half(height) / (vfov_deg.to_radians() / 2.0).tan(),
+            cx: (width as f32 - 1.0) / 2.0,
+            cy: (height as f32 - 1.0) / 2.0,
+        }
+    }
+
+    /// The camera-frame ray of pixel `(u, v)`, scaled to z = 1.
+    pub fn ray(&self, u: usize, v: usize) -> Vec3 {
+        Vec3::new(
+            (u as f32 - self.cx) / self.fx,
+            (v as f32 - self.cy) / self.fy,
+            1.0,
+        )
+    }
+}
+
+/// The parts of the sensor model that differ between set-ups.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SensorModel {
+    /// Largest valid depth, metres.
+    pub max_depth: f32,
+    /// Pixels whose incidence angle exceeds this many degrees return NaN; `None` keeps them.
+    pub grazing_limit_deg: Option<f32>,
+}
+
+impl Default for SensorModel {
+    fn default() -> Self {
+        SensorModel {
+            max_depth: MAX_DEPTH,
+            grazing_limit_deg: None,
+        }
+    }
 }
 
 /// The camera pose: world-from-camera rotation and the optical centre.
@@ -144,6 +219,18 @@ pub struct Image {
 
 /// Turns hits into points, applying the noise model when `rng` is given.
 pub fn expose<R: Rng>(hits: &[Hit], rng: Option<&mut R>) -> Image {
+    expose_with(hits, &Intrinsics::PICO_FLEXX, &SensorModel::default(), rng)
+}
+
+/// Turns the hits of a camera with intrinsics `k` into points under sensor model `model`,
+/// applying the noise model when `rng` is given; `hits` is row-major, `v * width + u`.
+pub fn expose_with<R: Rng>(
+    hits: &[Hit],
+    k: &Intrinsics,
+    model: &SensorModel,
+    rng: Option<&mut R>,
+) -> Image {
+    let (width, height) = (k.width, k.height);
     let n = hits.len();
     let mut depth: Vec<f32> = hits.iter().map(|h| h.depth).collect();
     let mut instance: Vec<i32> = hits.iter().map(|h| h.instance).collect();
@@ -151,7 +238,7 @@ pub fn expose<R: Rng>(hits: &[Hit], rng: Option<&mut R>) -> Image {
     if let Some(rng) = rng {
         // Flying pixels at depth edges.
         let edge_of = |i: usize| -> Option<f32> {
-            let (u, v) = (i % WIDTH, i / WIDTH);
+            let (u, v) = (i % width, i / width);
             let mut far: Option<f32> = None;
             let mut look = |j: usize| {
                 let dj = hits[j].depth;
@@ -162,14 +249,14 @@ pub fn expose<R: Rng>(hits: &[Hit], rng: Option<&mut R>) -> Image {
             if u > 0 {
                 look(i - 1);
             }
-            if u + 1 < WIDTH {
+            if u + 1 < width {
                 look(i + 1);
             }
             if v > 0 {
-                look(i - WIDTH);
+                look(i - width);
             }
-            if v + 1 < HEIGHT {
-                look(i + WIDTH);
+            if v + 1 < height {
+                look(i + width);
             }
             far
         };
@@ -188,8 +275,8 @@ pub fn expose<R: Rng>(hits: &[Hit], rng: Option<&mut R>) -> Image {
         }
         // Range noise along the ray.
         for (i, h) in hits.iter().enumerate() {
-            let (u, v) = (i % WIDTH, i / WIDTH);
-            let len = pixel_ray(u, v).length();
+            let (u, v) = (i % width, i / width);
+            let len = k.ray(u, v).length();
             let range = depth[i] * len;
             let grazing = 1.0 / h.cos_incidence.max(0.25).sqrt();
             let sigma = range_sigma(range) * grazing;
@@ -204,11 +291,19 @@ pub fn expose<R: Rng>(hits: &[Hit], rng: Option<&mut R>) -> Image {
             }
         }
     }
+    if let Some(limit) = model.grazing_limit_deg {
+        let min_cos = limit.to_radians().cos();
+        for (ok, h) in valid.iter_mut().zip(hits) {
+            if h.cos_incidence < min_cos {
+                *ok = false;
+            }
+        }
+    }
     let mut points = Vec::with_capacity(n);
     for i in 0..n {
         let d = depth[i];
-        if valid[i] && d > 0.0 && d <= MAX_DEPTH {
-            let r = pixel_ray(i % WIDTH, i / WIDTH) * d;
+        if valid[i] && d > 0.0 && d <= model.max_depth {
+            let r = k.ray(i % width, i / width) * d;
             points.push([r.x, r.y, r.z]);
         } else {
             points.push([f32::NAN; 3]);
