@@ -310,3 +310,16 @@ fn check_accepts_a_good_graph() {
             .exists()
     );
 }
+
+#[test]
+fn the_plugin_reference_is_current() {
+    let o = flow(&["plugins", "--markdown"]);
+    assert!(o.status.success());
+    let want = String::from_utf8(o.stdout).unwrap();
+    let have = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/plugins.md"))
+        .unwrap_or_default();
+    assert!(
+        have == want,
+        "docs/plugins.md is stale: run `cargo run -- plugins --markdown > docs/plugins.md`"
+    );
+}

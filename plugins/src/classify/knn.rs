@@ -66,7 +66,7 @@ pub enum Combine {
 pub struct KnnParams {
     /// Descriptor or scalar feature names, concatenated in this order (e.g. `[vfh]`).
     pub features: Vec<String>,
-    /// Database file; default `models/<graph>/<node>.json`. Relative to the graph's folder.
+    /// Database file; default `models/<graph>/<node>-<hash>.json`. Relative to the graph's folder.
     #[serde(default)]
     pub model: Option<PathBuf>,
     /// Distance: `chi_square` (default), `l1` or `hellinger`.

@@ -154,7 +154,7 @@ pub fn mean_label(
 pub struct Common {
     /// Descriptor or feature names, in order.
     pub features: Vec<String>,
-    /// Model file (default `models/<graph>/<node>.json`).
+    /// Model file (default `models/<graph>/<node>-<hash>.json`).
     pub model: Option<PathBuf>,
     /// Seed overriding the node's derived seed.
     pub seed: Option<u64>,

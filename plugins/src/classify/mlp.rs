@@ -37,7 +37,7 @@ pub enum Activation {
 pub struct MlpParams {
     /// Descriptor or scalar feature names, concatenated in this order (e.g. `[projection]`).
     pub features: Vec<String>,
-    /// Model file; default `models/<graph>/<node>.json`. Relative to the graph's folder.
+    /// Model file; default `models/<graph>/<node>-<hash>.json`. Relative to the graph's folder.
     #[serde(default)]
     pub model: Option<PathBuf>,
     /// Hidden units.

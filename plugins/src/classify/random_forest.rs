@@ -61,7 +61,7 @@ impl MaxFeatures {
 pub struct RandomForestParams {
     /// Descriptor or scalar feature names, concatenated in this order (e.g. `[vfh, esf]`).
     pub features: Vec<String>,
-    /// Model file; default `models/<graph>/<node>.json`. Relative to the graph's folder.
+    /// Model file; default `models/<graph>/<node>-<hash>.json`. Relative to the graph's folder.
     #[serde(default)]
     pub model: Option<PathBuf>,
     /// Number of trees.

@@ -34,7 +34,7 @@ use super::train_loop::{
 pub struct RbfParams {
     /// Descriptor or scalar feature names, concatenated in this order (e.g. `[projection]`).
     pub features: Vec<String>,
-    /// Model file; default `models/<graph>/<node>.json`. Relative to the graph's folder.
+    /// Model file; default `models/<graph>/<node>-<hash>.json`. Relative to the graph's folder.
     #[serde(default)]
     pub model: Option<PathBuf>,
     /// Hidden units (k-means centres); fewer when there are fewer distinct inputs.
