@@ -99,7 +99,7 @@ struct Trial {
 }
 
 /// Inference time per object of `node`: its total time over the objects it noted
-/// (`objects` per frame), or per frame when it notes none.
+/// (`objects` or `labelled` per frame), or per frame when it notes neither.
 fn per_object_ms(summary: &RunSummary, node: &str) -> f64 {
     let Some(t) = summary.timings.get(node) else {
         return f64::NAN;
@@ -108,7 +108,7 @@ fn per_object_ms(summary: &RunSummary, node: &str) -> f64 {
     let objects = summary
         .frame_metrics
         .get(node)
-        .and_then(|m| m.get("objects"))
+        .and_then(|m| m.get("objects").or_else(|| m.get("labelled")))
         .map(|n| n.mean * n.count as f64);
     match objects {
         Some(n) if n > 0.0 => total_ms / n,
