@@ -245,3 +245,36 @@ fn memory_stays_flat_over_two_thousand_frames() {
         "grew from {warm} to {peak} MiB: {samples:?}"
     );
 }
+
+#[test]
+fn lidar_results_are_byte_identical_for_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    let mut runs = Vec::new();
+    for threads in ["1", "2"] {
+        let out = dir.path().join(format!("t{threads}"));
+        let o = flow(&[
+            "run",
+            "graphs/lidar.yaml",
+            "--set",
+            "source.frames=6",
+            "--set",
+            "train.frames=20",
+            "--set",
+            "out.timings=false",
+            "--threads",
+            threads,
+            "--models",
+            models.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", text(&o).1);
+        runs.push((files(&out), summary(&out)));
+    }
+    assert_eq!(runs[0].0.len(), 12, "6 frames × 2 files");
+    for (name, bytes) in &runs[1].0 {
+        assert!(bytes == &runs[0].0[name], "{name} differs");
+    }
+    assert_eq!(runs[1].1["metrics"], runs[0].1["metrics"]);
+}

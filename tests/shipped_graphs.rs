@@ -217,3 +217,37 @@ fn binpick_gives_empty_results_on_empty_all_nan_and_one_point_frames() {
         assert_eq!(j["objects"].as_array().unwrap().len(), 0, "{name}");
     }
 }
+
+#[test]
+fn lidar_runs_on_the_simulator_with_scores_above_a_floor() {
+    let d = tempfile::tempdir().unwrap();
+    let models = Path::new(env!("CARGO_TARGET_TMPDIR")).join("models-lidar");
+    let o = flow(&[
+        "run",
+        "graphs/lidar.yaml",
+        "--set",
+        "source.frames=10",
+        "--set",
+        "train.frames=40",
+        "--models",
+        models.to_str().unwrap(),
+        "--out",
+        d.path().to_str().unwrap(),
+    ]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(stdout.contains("tracking (evaluate.tracking)"), "{stdout}");
+    let s = summary(d.path());
+    assert_eq!(s["frames"], 10);
+    let m = &s["metrics"];
+    // Measured 0.99, 0.65 and 1.15 m on these frames; the floors leave room for change.
+    let acc = m["recognition"]["classification_accuracy"]
+        .as_f64()
+        .unwrap();
+    assert!(acc > 0.9, "classification accuracy {acc}");
+    let mota = m["tracking"]["mota"].as_f64().unwrap();
+    assert!(mota > 0.4, "MOTA {mota}");
+    let mpe = m["box_scores"]["centre_error_m"].as_f64().unwrap();
+    assert!(mpe < 2.0, "mean position error {mpe} m");
+    assert!(d.path().join("seq_000/frame_0000.objects.json").exists());
+}
