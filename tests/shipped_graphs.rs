@@ -251,3 +251,32 @@ fn lidar_runs_on_the_simulator_with_scores_above_a_floor() {
     assert!(mpe < 2.0, "mean position error {mpe} m");
     assert!(d.path().join("seq_000/frame_0000.objects.json").exists());
 }
+
+#[test]
+fn tof_runs_on_the_simulator_with_scores_above_a_floor() {
+    let d = tempfile::tempdir().unwrap();
+    let models = Path::new(env!("CARGO_TARGET_TMPDIR")).join("models-tof");
+    let o = flow(&[
+        "run",
+        "graphs/tof.yaml",
+        "--set",
+        "source.frames=5",
+        "--set",
+        "train.frames=30",
+        "--models",
+        models.to_str().unwrap(),
+        "--out",
+        d.path().to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let s = summary(d.path());
+    assert_eq!(s["frames"], 5);
+    let m = &s["metrics"];
+    // Measured 1.0 and 0.6 on these frames (0.98 and 0.86 on the graph's 20 frames).
+    let clustering = m["segmentation"]["clustering_accuracy"].as_f64().unwrap();
+    assert!(clustering > 0.8, "clustering accuracy {clustering}");
+    let acc = m["recognition"]["classification_accuracy"]
+        .as_f64()
+        .unwrap();
+    assert!(acc >= 0.4, "classification accuracy {acc}");
+}

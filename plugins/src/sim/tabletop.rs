@@ -583,7 +583,10 @@ impl TabletopSim {
         let mut cloud = PointCloud::from_points(image.points);
         cloud.width = k.width;
         cloud.height = k.height;
-        cloud.viewpoint = body::viewpoint(&cam);
+        // Points are in the camera frame, so the sensor sits at the origin of the cloud
+        // (PCL's convention, which normal orientation and prisms rely on); the camera's
+        // pose on the table is in the truth boxes, which are given in the camera frame.
+        cloud.viewpoint = Default::default();
         Ok(SourceFrame {
             cloud,
             truth: Some(Truth {
