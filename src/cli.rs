@@ -465,11 +465,10 @@ fn cmd_run(registry: &Registry, args: &GraphArgs, exec: ExecArgs, mode: Mode) ->
     let opts = RunOptions {
         threads: threads_or_all(exec.threads),
         out_dir: exec.out.clone(),
-        progress: None,
         taps,
         models_dir: exec.models.clone(),
-        trial: 0,
         resume: exec.resume,
+        ..RunOptions::default()
     };
     if mode == Mode::Run
         && let Err(code) = train_missing(registry, args, &graph, &opts)
@@ -549,12 +548,9 @@ pub(crate) fn train(
     let graph = load_swapped(registry, &train_args, Mode::Train, swaps)?;
     let train_opts = RunOptions {
         threads: opts.threads,
-        out_dir: None,
-        progress: None,
-        taps: Vec::new(),
         models_dir: opts.models_dir.clone(),
         trial: opts.trial,
-        resume: false,
+        ..RunOptions::default()
     };
     execute(registry, &graph, train_opts)
 }

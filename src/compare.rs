@@ -16,7 +16,9 @@ use flow_core::runtime::{RunOptions, RunSummary};
 use serde_json::{Value as Json, json};
 
 use crate::cli::{EXIT_INVALID, GraphArgs, execute, load_swapped, threads_or_all, train};
-use crate::experiment::{cell, headline_keys, scores, set_text, split_list, write_summary};
+use crate::experiment::{
+    cell, headline_keys, scores, set_text, short_key, split_list, write_summary,
+};
 use crate::stats::{mann_whitney, median, quantile};
 
 /// One variant: a name, the node it swaps, the plugin it puts there and its parameters.
@@ -210,11 +212,9 @@ fn run_trial(
     let opts = RunOptions {
         threads,
         out_dir: Some(dir.join("results")),
-        progress: None,
-        taps: Vec::new(),
         models_dir: dir.join("models"),
         trial: trial as u64,
-        resume: false,
+        ..RunOptions::default()
     };
     let graph = load_swapped(registry, &vargs, Mode::Run, &swaps)?;
     let (_, train_s) = train(registry, &vargs, &swaps, &opts)?;
@@ -308,10 +308,9 @@ fn report(graph: &str, variants: &[Variant], results: &[Vec<Trial>], trials: usi
 
 fn print_table(variants: &[Variant], results: &[Vec<Trial>], report: &Json) {
     let keys = shown_keys(results);
-    let short = |k: &str| k.split_once('.').map_or(k, |(_, r)| r).to_string();
     let mut head = format!("{:<14}", "variant");
     for k in &keys {
-        head += &format!(" {:>24}", short(k));
+        head += &format!(" {:>24}", short_key(k));
     }
     head += &format!(" {:>14} {:>16}", "train s", "infer ms/object");
     println!("median (min–max) over trials\n{head}");
@@ -342,7 +341,7 @@ fn print_table(variants: &[Variant], results: &[Vec<Trial>], report: &Json) {
                 "  {} vs {} on {}: U = {}, p = {:.4}{}",
                 t["a"].as_str().unwrap_or_default(),
                 t["b"].as_str().unwrap_or_default(),
-                short(t["score"].as_str().unwrap_or_default()),
+                short_key(t["score"].as_str().unwrap_or_default()),
                 t["u"],
                 t["p"].as_f64().unwrap_or(f64::NAN),
                 if t["exact"].as_bool() == Some(true) {

@@ -114,6 +114,12 @@ pub fn write_summary(dir: &Path, value: &Json) -> Result<(), String> {
         .map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
+/// A score key without its node prefix, for a column head (`recognition.accuracy` →
+/// `accuracy`).
+pub fn short_key(k: &str) -> &str {
+    k.split_once('.').map_or(k, |(_, r)| r)
+}
+
 /// A table cell: a number to four significant decimals.
 pub fn cell(x: f64) -> String {
     if x.is_nan() {
@@ -142,8 +148,7 @@ pub fn score_table(graph: &CheckedGraph, summary: &RunSummary) -> String {
         let head = headline_keys(&keys, 8);
         out += &format!("{} ({})\n", n.id, n.plugin);
         for k in head.iter().filter(|k| !k.contains(".per_class.")) {
-            let short = k.split_once('.').map_or(k.as_str(), |(_, r)| r);
-            out += &format!("  {short:<28} {}\n", cell(flat[k]));
+            out += &format!("  {:<28} {}\n", short_key(k), cell(flat[k]));
         }
         if let Some(pc) = m.get("per_class").and_then(Json::as_object) {
             out += &format!(

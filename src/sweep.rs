@@ -12,7 +12,9 @@ use flow_core::runtime::RunOptions;
 use serde_json::{Value as Json, json};
 
 use crate::cli::{EXIT_INVALID, GraphArgs, execute, load_checked, threads_or_all, train_missing};
-use crate::experiment::{cell, headline_keys, scores, set_text, split_list, write_summary};
+use crate::experiment::{
+    cell, headline_keys, scores, set_text, short_key, split_list, write_summary,
+};
 
 /// One axis of the grid: `node.param` and its values as `--set` text.
 #[derive(Clone, Debug, PartialEq)]
@@ -155,11 +157,8 @@ pub fn cmd_sweep(
         let opts = RunOptions {
             threads,
             out_dir: Some(out.join(format!("point{k:03}"))),
-            progress: None,
-            taps: Vec::new(),
             models_dir: models.clone(),
-            trial: 0,
-            resume: false,
+            ..RunOptions::default()
         };
         if let Err(code) = train_missing(registry, &pargs, &graph, &opts) {
             return code;
@@ -223,13 +222,12 @@ fn print_table(axes: &[Axis], report: &Json) {
         .map(|m| m.keys().cloned().collect())
         .unwrap_or_default();
     note_keys.truncate(3);
-    let short = |k: &str| k.split_once('.').map_or(k, |(_, r)| r).to_string();
     let mut head = String::new();
     for a in axes {
         head += &format!("{:>18}", a.key);
     }
     for k in &keys {
-        head += &format!(" {:>18}", short(k));
+        head += &format!(" {:>18}", short_key(k));
     }
     for k in &note_keys {
         head += &format!(" {:>18}", k);
