@@ -84,6 +84,8 @@ enum Command {
         graph: GraphArgs,
         #[command(flatten)]
         exec: ExecArgs,
+        #[command(flatten)]
+        cluster: crate::cluster::ClusterArgs,
     },
     /// Run a graph on its `train` source (or `--input`): learners fit at the end and save.
     Train {
@@ -241,8 +243,18 @@ pub fn main_with(registry: Registry) -> i32 {
         }
     };
     match cli.command {
-        Command::Run { graph, exec } => cmd_run(&registry, &graph, exec, Mode::Run),
-        Command::Train { graph, exec } => cmd_run(&registry, &graph, exec, Mode::Train),
+        Command::Run {
+            graph,
+            exec,
+            cluster,
+        } => cmd_run(&registry, &graph, exec, Mode::Run, &cluster),
+        Command::Train { graph, exec } => cmd_run(
+            &registry,
+            &graph,
+            exec,
+            Mode::Train,
+            &crate::cluster::ClusterArgs::default(),
+        ),
         Command::Compare {
             graph,
             variants,
@@ -499,11 +511,23 @@ fn taps(graph: &CheckedGraph, dump: &[String]) -> Result<Vec<Tap>, String> {
         .collect()
 }
 
-fn cmd_run(registry: &Registry, args: &GraphArgs, exec: ExecArgs, mode: Mode) -> i32 {
+fn cmd_run(
+    registry: &Arc<Registry>,
+    args: &GraphArgs,
+    exec: ExecArgs,
+    mode: Mode,
+    cluster: &crate::cluster::ClusterArgs,
+) -> i32 {
     let graph = match load_checked(registry, args, mode) {
         Ok(g) => g,
         Err(code) => return code,
     };
+    if cluster.processes.is_some_and(|n| n > 1) && exec.report.is_some() {
+        eprintln!(
+            "error: --report pictures frames from every worker and needs them in one process; use --workers without --processes, or no --report"
+        );
+        return EXIT_INVALID;
+    }
     let mut taps = match taps(&graph, &exec.dump) {
         Ok(t) => t,
         Err(e) => {
@@ -518,8 +542,13 @@ fn cmd_run(registry: &Registry, args: &GraphArgs, exec: ExecArgs, mode: Mode) ->
     if let Some(r) = &report {
         taps.extend(r.taps());
     }
+    let threads = if cluster.enabled() {
+        crate::cluster::unit_threads(cluster, exec.threads)
+    } else {
+        threads_or_all(exec.threads)
+    };
     let opts = RunOptions {
-        threads: threads_or_all(exec.threads),
+        threads,
         out_dir: exec.out.clone(),
         taps,
         models_dir: exec.models.clone(),
@@ -531,7 +560,12 @@ fn cmd_run(registry: &Registry, args: &GraphArgs, exec: ExecArgs, mode: Mode) ->
     {
         return code;
     }
-    match execute(registry, &graph, opts) {
+    let result = if cluster.enabled() {
+        execute_spread(registry, graph.clone(), opts, cluster)
+    } else {
+        execute(registry, &graph, opts)
+    };
+    match result {
         Ok((summary, secs)) => {
             print_summary(&summary, secs, exec.profile);
             print!("{}", crate::experiment::score_table(&graph, &summary));
@@ -656,6 +690,46 @@ pub(crate) fn execute(
         Err(e) => {
             eprintln!("{e}");
             Err(EXIT_FAILED)
+        }
+    }
+}
+
+/// [`execute`] spread over timely workers: the summary on the process holding worker
+/// 0; on the others the exit status (0) once their frames are done.
+fn execute_spread(
+    registry: &Arc<Registry>,
+    graph: CheckedGraph,
+    opts: RunOptions,
+    cluster: &crate::cluster::ClusterArgs,
+) -> Result<(RunSummary, f64), i32> {
+    let threads = opts.threads;
+    eprintln!(
+        "flow run: graph `{}` · source {} · seed {} · {} workers here × {threads} threads{}",
+        graph.spec.name,
+        graph.source.plugin,
+        graph.spec.seed,
+        cluster.local_workers(),
+        match (cluster.processes, cluster.process) {
+            (Some(n), p) => format!(" · process {} of {n}", p.unwrap_or(0)),
+            _ => String::new(),
+        }
+    );
+    let t = Instant::now();
+    match crate::cluster::run_graph(
+        cluster,
+        Arc::new(graph),
+        Arc::clone(registry),
+        opts,
+        threads,
+    ) {
+        Ok(Some(summary)) => Ok((summary, t.elapsed().as_secs_f64())),
+        Ok(None) => {
+            eprintln!("flow run: this process's frames are done; process 0 writes summary.json");
+            Err(0)
+        }
+        Err((code, e)) => {
+            eprintln!("error: {e}");
+            Err(code)
         }
     }
 }

@@ -2,6 +2,9 @@
 //! several hosts (`--workers W --processes N --process I --hostfile F`, timely's own
 //! `-w/-n/-p/-h`).
 //!
+//! `flow run` spreads frames ([`run_graph`]); see [`Spread`] for how a run is cut and
+//! merged.
+//!
 //! A driver (`flow sweep`, `flow compare`) cuts its job into numbered units (a sweep
 //! point, a (variant, trial) pair). Worker 0 introduces the unit numbers; each goes to
 //! worker `k mod peers` by timely's exchange, which runs it and sends its result (text)
@@ -13,8 +16,14 @@
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
+use flow_core::check::CheckedGraph;
+use flow_core::registry::Registry;
+use flow_core::runtime::{RunError, RunOptions, RunSummary, Share, Spread};
+
 use timely::dataflow::operators::vec::Map;
 use timely::dataflow::operators::{Exchange, Inspect, ToStream};
+
+use crate::cli::{EXIT_FAILED, EXIT_INVALID};
 
 /// How the work is spread (`clap` flags shared by the drivers).
 #[derive(clap::Args, Clone, Debug, Default)]
@@ -120,6 +129,114 @@ where
         merged = Some(results.into_iter().map(|r| r.2).collect());
     }
     Ok(merged)
+}
+
+/// Why a spread run stopped: the exit status and the message.
+pub type RunFailure = (i32, String);
+
+/// A worker's share as sent to worker 0, or why it has none.
+type EncodedShare = Result<Vec<u8>, RunFailure>;
+
+/// `flow run` spread over the workers ([`Spread`]): each worker builds the graph,
+/// runs the units (frames, or sequences for a graph with a tracker) that timely's
+/// exchange sends it — unit `k` to worker `k mod peers` — and sends its share to
+/// worker 0, which merges the shares and writes `summary.json`. The summary comes back
+/// on the process holding worker 0, `None` on the others. A failure on any worker
+/// fails the run, naming the worker (and, from the runtime, the node and frame).
+pub fn run_graph(
+    cluster: &ClusterArgs,
+    graph: Arc<CheckedGraph>,
+    registry: Arc<Registry>,
+    opts: RunOptions,
+    threads: usize,
+) -> Result<Option<RunSummary>, RunFailure> {
+    let config = cluster.config().map_err(|e| (EXIT_INVALID, e))?;
+    let guards = timely::execute(config, move |worker| {
+        let index = worker.index();
+        let peers = worker.peers();
+        let spread = Spread::new(&graph, &registry, &opts);
+        let n = match (&spread, index) {
+            (Ok(s), 0) => s.units(),
+            _ => 0,
+        };
+        let mine: Arc<Mutex<Vec<usize>>> = Arc::default();
+        let sink = Arc::clone(&mine);
+        worker.dataflow::<u64, _, _>(|scope| {
+            (0..n)
+                .collect::<Vec<usize>>()
+                .to_stream(scope)
+                .container::<Vec<_>>()
+                .exchange(|k| *k as u64)
+                .inspect(move |k| {
+                    if let Ok(mut v) = sink.lock() {
+                        v.push(*k);
+                    }
+                });
+        });
+        while worker.step() {}
+        let units = mine.lock().map(|v| v.clone()).unwrap_or_default();
+        let share: Result<Vec<u8>, RunFailure> = match &spread {
+            Ok(s) => s
+                .run(&units, threads, index)
+                .map_err(|e| failure(e, index))
+                .and_then(|sh| sh.encode().map_err(|e| (EXIT_FAILED, e))),
+            Err(e) => Err((EXIT_INVALID, format!("worker {index}: {e}"))),
+        };
+        let got: Arc<Mutex<Vec<(usize, EncodedShare)>>> = Arc::default();
+        let sink = Arc::clone(&got);
+        worker.dataflow::<u64, _, _>(|scope| {
+            vec![(index, share)]
+                .to_stream(scope)
+                .container::<Vec<_>>()
+                .exchange(|_| 0)
+                .inspect(move |r| {
+                    if let Ok(mut v) = sink.lock() {
+                        v.push(r.clone());
+                    }
+                });
+        });
+        while worker.step() {}
+        if index != 0 {
+            return Ok(None);
+        }
+        let mut got = got.lock().map(|v| v.clone()).unwrap_or_default();
+        got.sort_by_key(|r| r.0);
+        if got.len() != peers {
+            return Err((
+                EXIT_FAILED,
+                format!("{} of {peers} workers reported", got.len()),
+            ));
+        }
+        let mut shares = Vec::with_capacity(peers);
+        for (_, r) in got {
+            shares.push(Share::decode(&r?).map_err(|e| (EXIT_FAILED, e))?);
+        }
+        let spread = spread.map_err(|e| failure(e, 0))?;
+        let own = shares.remove(0);
+        spread
+            .finish(own, shares, threads, peers)
+            .map(Some)
+            .map_err(|e| failure(e, 0))
+    })
+    .map_err(|e| (EXIT_INVALID, format!("timely: {e}")))?;
+    let mut summary = None;
+    for g in guards.join() {
+        match g {
+            Ok(Ok(Some(s))) => summary = Some(s),
+            Ok(Ok(None)) => {}
+            Ok(Err(e)) => return Err(e),
+            Err(e) => return Err((EXIT_FAILED, format!("a timely worker stopped: {e}"))),
+        }
+    }
+    Ok(summary)
+}
+
+/// A runtime error on worker `index` as an exit status and message.
+fn failure(e: RunError, index: usize) -> RunFailure {
+    match e {
+        RunError::Setup(r) => (EXIT_INVALID, format!("worker {index}: {r}")),
+        RunError::Failed(m) => (EXIT_FAILED, format!("worker {index}: {m}")),
+    }
 }
 
 /// Threads each unit's run gets: `threads` if given, else this process's cores shared

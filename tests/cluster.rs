@@ -1,5 +1,5 @@
-//! Sweeps and comparisons spread over timely workers and processes give the results of
-//! the single-process run (timings aside).
+//! Runs, sweeps and comparisons spread over timely workers and processes give the
+//! results of the single-process run (timings aside).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod common;
@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 use std::process::{Command, Stdio};
 
-use common::{flow, summary, text};
+use common::{flow, result_files, summary, text};
 
 /// A sweep summary without its wall-clock seconds.
 fn untimed(dir: &Path) -> serde_json::Value {
@@ -173,4 +173,164 @@ fn a_bad_hostfile_or_a_process_without_processes_is_refused() {
         Some(2),
         "clap: --process needs --processes"
     );
+}
+
+/// Starts `flow ARGS --processes 2 --process I --hostfile H` for I = 1 (in the
+/// background) and 0, on two loopback ports; returns both outputs, process 0's first.
+fn two_processes(dir: &Path, args: &[String]) -> (std::process::Output, std::process::Output) {
+    let base = 20_000 + (std::process::id() % 20_000) as u16 + 2;
+    let hosts = dir.join("hosts-run");
+    std::fs::write(
+        &hosts,
+        format!("127.0.0.1:{base}\n127.0.0.1:{}\n", base + 1),
+    )
+    .unwrap();
+    let with = |i: &str| {
+        let mut a = args.to_vec();
+        a.extend(["--processes", "2", "--process", i, "--hostfile"].map(String::from));
+        a.push(hosts.display().to_string());
+        a
+    };
+    let second = Command::new(env!("CARGO_BIN_EXE_flow"))
+        .args(with("1"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let first = Command::new(env!("CARGO_BIN_EXE_flow"))
+        .args(with("0"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    (first, second.wait_with_output().unwrap())
+}
+
+/// A run's per-frame files, and its summary without what differs from run to run or
+/// says how it was spread (timings, memory, threads, workers).
+fn run_results(
+    dir: &Path,
+) -> (
+    std::collections::BTreeMap<String, Vec<u8>>,
+    serde_json::Value,
+) {
+    let mut s = summary(dir);
+    let m = s.as_object_mut().unwrap();
+    for k in ["timings", "memory", "threads", "workers"] {
+        m.remove(k);
+    }
+    (result_files(dir), s)
+}
+
+/// `flow run` of the bin-picking graph on a few scenes (evaluators, a forest).
+fn binpick_run(out: &Path, models: &Path) -> Vec<String> {
+    [
+        "run",
+        "graphs/binpick.yaml",
+        "--set",
+        "source.scenes=5",
+        "--set",
+        "train.scenes=12",
+        "--set",
+        "out.timings=false",
+        "--models",
+        models.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+#[test]
+fn a_run_over_two_processes_on_loopback_equals_the_single_process_run() {
+    let d = tempfile::tempdir().unwrap();
+    let models = d.path().join("models");
+    let single = d.path().join("single");
+    let args = binpick_run(&single, &models);
+    let o = flow(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", text(&o).1);
+    let expected = run_results(&single);
+    assert_eq!(expected.0.len(), 10, "5 frames × 2 files");
+    assert_eq!(expected.1["frames"], 5);
+
+    let spread = d.path().join("spread");
+    let (first, second) = two_processes(d.path(), &binpick_run(&spread, &models));
+    let err = |o: &std::process::Output| String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(first.status.success(), "{}", err(&first));
+    assert!(second.status.success(), "{}", err(&second));
+    assert!(err(&second).contains("process 0 writes summary.json"));
+    let got = run_results(&spread);
+    assert_eq!(
+        got.0.keys().collect::<Vec<_>>(),
+        expected.0.keys().collect::<Vec<_>>()
+    );
+    for (name, bytes) in &got.0 {
+        assert!(bytes == &expected.0[name], "{name} differs");
+    }
+    assert_eq!(got.1, expected.1);
+    assert_eq!(summary(&spread)["workers"], 2);
+
+    // Three workers in one process: five frames over three, the same bytes again.
+    let workers = d.path().join("workers");
+    let mut args = binpick_run(&workers, &models);
+    args.extend(["--workers", "3", "--threads", "1"].map(String::from));
+    let o = flow(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert_eq!(run_results(&workers), expected);
+}
+
+#[test]
+fn a_tracking_run_keeps_each_sequence_whole_on_one_worker() {
+    let d = tempfile::tempdir().unwrap();
+    let run = |dir: &Path, extra: &[&str]| {
+        let mut a = vec![
+            "run",
+            "tests/graphs/lidar-tracking.yaml",
+            "--set",
+            "source.frames=12",
+            "--set",
+            "source.sequence_length=4",
+            "--out",
+            dir.to_str().unwrap(),
+        ];
+        a.extend_from_slice(extra);
+        let o = flow(&a);
+        assert!(o.status.success(), "{}", text(&o).1);
+        run_results(dir).1
+    };
+    let single = run(&d.path().join("single"), &[]);
+    let tracking = &single["metrics"]["tracking"];
+    assert_eq!(tracking["sequences"].as_object().unwrap().len(), 3);
+    assert!(tracking["matches"].as_u64().unwrap() > 10, "{tracking}");
+    let spread = run(
+        &d.path().join("spread"),
+        &["--workers", "2", "--threads", "1"],
+    );
+    assert_eq!(spread, single);
+}
+
+#[test]
+fn a_failing_worker_or_an_unmergeable_node_stops_the_run_with_its_name() {
+    let o = flow(&["run", "tests/graphs/fails.yaml", "--workers", "2"]);
+    let e = text(&o).1;
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("error: worker "), "{e}");
+    assert!(e.contains("node `boom`") && e.contains("frame"), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+
+    // `test.count` reports metrics from its own state and cannot hand it on.
+    let o = flow(&[
+        "run",
+        "tests/graphs/soak.yaml",
+        "--set",
+        "source.frames=20",
+        "--set",
+        "source.per_sequence=10",
+        "--workers",
+        "2",
+    ]);
+    let e = text(&o).1;
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("node `count`") && e.contains("partial"), "{e}");
 }

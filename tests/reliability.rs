@@ -4,36 +4,11 @@
 
 mod common;
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{flow, summary, text};
-
-/// Every file under `dir` (relative path → bytes), `summary.json` left out; files that
-/// vanish while listed (a running writer's temp files) are left out too.
-fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        let Ok(entries) = std::fs::read_dir(&d) else {
-            continue;
-        };
-        for e in entries.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.file_name().is_some_and(|n| n != "summary.json")
-                && let Ok(bytes) = std::fs::read(&p)
-            {
-                let rel = p.strip_prefix(dir).unwrap().display().to_string();
-                out.insert(rel, bytes);
-            }
-        }
-    }
-    out
-}
+use common::{flow, result_files, summary, text};
 
 /// A small binpick run: `scenes` scenes, results without timings.
 fn binpick(
@@ -73,7 +48,7 @@ fn results_are_byte_identical_for_any_thread_count_and_run() {
         let out = dir.path().join(format!("run{k}"));
         let o = binpick(&out, &models, threads, 4, &[]);
         assert!(o.status.success(), "{}", text(&o).1);
-        runs.push((files(&out), summary(&out)));
+        runs.push((result_files(&out), summary(&out)));
     }
     assert!(
         runs[0].0.len() >= 8,
@@ -124,7 +99,7 @@ fn a_killed_run_leaves_only_complete_files_and_resume_finishes_it() {
         .spawn()
         .unwrap();
     let start = Instant::now();
-    while files(&out)
+    while result_files(&out)
         .keys()
         .filter(|k| k.ends_with(".objects.json"))
         .count()
@@ -138,7 +113,7 @@ fn a_killed_run_leaves_only_complete_files_and_resume_finishes_it() {
     }
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
-    let left = files(&out);
+    let left = result_files(&out);
     let done = left.keys().filter(|k| k.ends_with(".objects.json")).count();
     assert!(done < 16, "killed before the end ({done} frames)");
     for (name, bytes) in &left {
@@ -191,7 +166,7 @@ fn a_killed_run_leaves_only_complete_files_and_resume_finishes_it() {
         "{resumed} vs {done}"
     );
     assert_eq!(s["frames"].as_u64().unwrap() as usize + resumed, 16);
-    let after = files(&out);
+    let after = result_files(&out);
     assert!(
         !after.keys().any(|k| k.ends_with(".tmp")),
         "stale temp files removed"
@@ -200,7 +175,7 @@ fn a_killed_run_leaves_only_complete_files_and_resume_finishes_it() {
     let clean = dir.path().join("clean");
     let o = binpick(&clean, &models, "2", 16, &[]);
     assert!(o.status.success(), "{}", text(&o).1);
-    let clean = files(&clean);
+    let clean = result_files(&clean);
     assert_eq!(after.len(), clean.len());
     for (name, bytes) in &clean {
         assert!(
@@ -270,7 +245,7 @@ fn lidar_results_are_byte_identical_for_any_thread_count() {
             out.to_str().unwrap(),
         ]);
         assert!(o.status.success(), "{}", text(&o).1);
-        runs.push((files(&out), summary(&out)));
+        runs.push((result_files(&out), summary(&out)));
     }
     assert_eq!(runs[0].0.len(), 12, "6 frames × 2 files");
     for (name, bytes) in &runs[1].0 {

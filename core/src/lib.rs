@@ -15,6 +15,7 @@ pub mod plugin;
 pub mod registry;
 pub mod runtime;
 pub mod seed;
+pub mod share;
 pub mod spec;
 pub mod svalue;
 pub mod testkit;

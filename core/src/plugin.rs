@@ -250,6 +250,21 @@ pub trait Node: Send + Sync {
     fn result_exists(&self, _frame: &FrameInfo) -> Option<bool> {
         None
     }
+
+    /// For a node whose `finish` reports on the frames it saw (an evaluator): those
+    /// results, encoded ([`crate::share::encode`]), so that a run spread over workers
+    /// can [`merge`](Node::merge) them into worker 0's node before it finishes. `None`:
+    /// nothing to hand on. A node that reports metrics without implementing this cannot
+    /// run on several workers (the run says so).
+    fn partial(&self) -> NodeResult<Option<Vec<u8>>> {
+        Ok(None)
+    }
+
+    /// Takes in another worker's [`partial`](Node::partial) results; `finish` then
+    /// reports on the frames of both, exactly as if this node had seen them all.
+    fn merge(&self, _partial: &[u8]) -> NodeResult<()> {
+        Err(NodeError::new("cannot merge results from other workers"))
+    }
 }
 
 /// A node that keeps state across frames: it sees the frames of a sequence in order.
@@ -268,6 +283,16 @@ pub trait StatefulNode: Send {
     /// Called with the whole run summary (JSON of `summary.json`) after every node finished.
     fn after_run(&mut self, _summary: &serde_json::Value) -> NodeResult<()> {
         Ok(())
+    }
+
+    /// As [`Node::partial`]: the results of the sequences this node saw, for worker 0.
+    fn partial(&mut self) -> NodeResult<Option<Vec<u8>>> {
+        Ok(None)
+    }
+
+    /// As [`Node::merge`]: takes in the sequences another worker saw.
+    fn merge(&mut self, _partial: &[u8]) -> NodeResult<()> {
+        Err(NodeError::new("cannot merge results from other workers"))
     }
 }
 

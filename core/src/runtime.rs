@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::Value as Json;
 
 use crate::check::{CheckedGraph, CheckedNode, SOURCE_ID, TRAIN_ID};
@@ -142,6 +142,10 @@ pub struct RunSummary {
     /// Resident memory of the process, sampled every [`MEMORY_EVERY`] frames (Linux).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub memory: Option<MemoryStats>,
+    /// Timely workers the run was spread over (`flow run --workers`), each with
+    /// `threads` threads; absent for a run on one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub workers: Option<usize>,
 }
 
 fn is_zero(n: &usize) -> bool {
@@ -191,23 +195,34 @@ impl NoteStats {
     }
 }
 
-/// Folds the notes of a batch (frames in order) into per-node statistics.
-fn fold_notes(acc: &mut [BTreeMap<String, NoteStats>], states: &[FrameState]) {
-    for st in states {
-        for (k, notes) in st.notes.iter().enumerate() {
-            let Some(acc) = acc.get_mut(k) else { continue };
-            for (key, v) in notes {
-                if let Some(x) = v.as_f64() {
-                    acc.entry(key.clone())
-                        .or_insert(NoteStats {
-                            count: 0,
-                            mean: 0.0,
-                            min: x,
-                            max: x,
-                        })
-                        .add(x);
-                }
-            }
+/// One frame's notes: per node (by position), the numbers it noted.
+type FrameNotes = Vec<Vec<(String, f64)>>;
+
+/// The numbers among each node's notes of a frame.
+fn numbers(notes: &[Metrics]) -> FrameNotes {
+    notes
+        .iter()
+        .map(|m| {
+            m.iter()
+                .filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x)))
+                .collect()
+        })
+        .collect()
+}
+
+/// Folds one frame's notes into per-node statistics (frames must come in order).
+fn fold_notes(acc: &mut [BTreeMap<String, NoteStats>], notes: &FrameNotes) {
+    for (acc, notes) in acc.iter_mut().zip(notes) {
+        for (key, x) in notes {
+            let x = *x;
+            acc.entry(key.clone())
+                .or_insert(NoteStats {
+                    count: 0,
+                    mean: 0.0,
+                    min: x,
+                    max: x,
+                })
+                .add(x);
         }
     }
 }
@@ -249,7 +264,7 @@ struct FrameState {
 }
 
 /// A frame a node failed on and whose `on_error: skip_frame` dropped it.
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct SkippedFrame {
     /// Frame name.
     pub frame: String,
@@ -322,11 +337,203 @@ pub fn run(
     pool.install(|| Runner::new(graph, registry, opts)?.run(threads))
 }
 
-/// What the run loop hands to `finish` besides timings and notes.
-struct Extra {
-    skipped: Vec<SkippedFrame>,
+/// A run cut into units for timely workers (`flow run --workers`): every worker builds
+/// its own [`Spread`] of the same graph, runs the units it is sent, and hands its
+/// [`Share`] to worker 0, whose [`Spread::finish`] merges them and writes the summary.
+///
+/// A unit is one frame, or, when the graph has a stateful node (a tracker), a run of
+/// consecutive frames of one sequence, so that node sees the sequence whole and in
+/// order. Per-frame files are written by the worker that ran the frame; the summary
+/// equals that of the same run on one worker (timings, threads and memory aside).
+pub struct Spread<'a> {
+    runner: Runner<'a>,
+    frames: Vec<FrameInfo>,
+    units: Vec<std::ops::Range<usize>>,
+}
+
+impl<'a> Spread<'a> {
+    /// Builds the nodes, opens the source and cuts its frames into units.
+    pub fn new(
+        graph: &'a CheckedGraph,
+        registry: &Registry,
+        opts: &'a RunOptions,
+    ) -> Result<Spread<'a>, RunError> {
+        let runner = Runner::new(graph, registry, opts)?;
+        let frames = runner.source.frames().to_vec();
+        let stateful = runner.nodes.iter().any(|n| matches!(n, Exec::Stateful(_)));
+        let mut units: Vec<std::ops::Range<usize>> = Vec::new();
+        for (i, f) in frames.iter().enumerate() {
+            match units.last_mut() {
+                Some(u) if stateful && frames[u.start].sequence == f.sequence => u.end = i + 1,
+                _ => units.push(i..i + 1),
+            }
+        }
+        Ok(Spread {
+            runner,
+            frames,
+            units,
+        })
+    }
+
+    /// Units of work: `0..units()`.
+    pub fn units(&self) -> usize {
+        self.units.len()
+    }
+
+    /// Runs the frames of these units on `threads` threads and returns this worker's
+    /// share. A worker other than 0 (`worker > 0`) fails here when a node reports
+    /// metrics it cannot hand on, rather than letting worker 0 report on part of the run.
+    pub fn run(&self, units: &[usize], threads: usize, worker: usize) -> Result<Share, RunError> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()
+            .map_err(|e| RunError::Failed(format!("cannot start {threads} threads: {e}")))?;
+        let mut units = units.to_vec();
+        units.sort_unstable();
+        let todo: Vec<usize> = units
+            .iter()
+            .filter_map(|&u| self.units.get(u).cloned())
+            .flatten()
+            .collect();
+        let mut share = pool
+            .install(|| self.runner.process(&self.frames, &todo, true))?
+            .share;
+        share.partials = self.partials(worker, share.frames)?;
+        Ok(share)
+    }
+
+    /// Each node's partial results.
+    fn partials(&self, worker: usize, frames: usize) -> Result<Vec<Option<Vec<u8>>>, RunError> {
+        let graph = self.runner.graph;
+        let mut out = Vec::with_capacity(self.runner.nodes.len());
+        for (node, cn) in self.runner.nodes.iter().zip(&graph.nodes) {
+            let fail =
+                |m: String| RunError::Failed(format!("node `{}` ({}): {m}", cn.id, cn.plugin));
+            let ctx = FinishContext {
+                node_id: &cn.id,
+                frames,
+                classes: &graph.spec.classes,
+                out_dir: self.runner.opts.out_dir.as_deref(),
+            };
+            let (partial, reports) = match node {
+                Exec::Stateless(n) => {
+                    let p = n.partial().map_err(|e| fail(e.message))?;
+                    let r = worker > 0 && p.is_none() && n.finish(&ctx).ok().flatten().is_some();
+                    (p, r)
+                }
+                Exec::Stateful(m) => {
+                    let mut g = m.lock().map_err(|_| fail("panicked earlier".into()))?;
+                    let p = g.0.partial().map_err(|e| fail(e.message))?;
+                    let r = worker > 0 && p.is_none() && g.0.finish(&ctx).ok().flatten().is_some();
+                    (p, r)
+                }
+            };
+            if reports {
+                return Err(fail(
+                    "reports metrics at the end of the run but cannot hand its results to worker 0 (it has no `partial`/`merge`); run it without --workers"
+                        .into(),
+                ));
+            }
+            out.push(partial);
+        }
+        Ok(out)
+    }
+
+    /// Worker 0: merges the other workers' shares into its own and its nodes, and
+    /// finishes the run as one (writing `summary.json`). `workers`: workers in all.
+    pub fn finish(
+        self,
+        own: Share,
+        others: Vec<Share>,
+        threads: usize,
+        workers: usize,
+    ) -> Result<RunSummary, RunError> {
+        let graph = self.runner.graph;
+        let mut all = own;
+        for other in others {
+            for ((node, cn), partial) in self
+                .runner
+                .nodes
+                .iter()
+                .zip(&graph.nodes)
+                .zip(&other.partials)
+            {
+                let Some(bytes) = partial else { continue };
+                let r = match node {
+                    Exec::Stateless(n) => n.merge(bytes),
+                    Exec::Stateful(m) => match m.lock() {
+                        Ok(mut g) => g.0.merge(bytes),
+                        Err(_) => Err(NodeError::new("panicked earlier")),
+                    },
+                };
+                r.map_err(|e| {
+                    RunError::Failed(format!(
+                        "node `{}` ({}) cannot take in another worker's results: {}",
+                        cn.id, cn.plugin, e.message
+                    ))
+                })?;
+            }
+            all.frames += other.frames;
+            all.resumed += other.resumed;
+            for (t, o) in all.timings.iter_mut().zip(other.timings) {
+                t.extend(o);
+            }
+            all.notes.extend(other.notes);
+            all.skipped.extend(other.skipped);
+        }
+        all.notes.sort_by_key(|(i, _)| *i);
+        all.skipped.sort_by_key(|(i, _)| *i);
+        let mut notes = vec![BTreeMap::new(); self.runner.nodes.len()];
+        for (_, n) in &all.notes {
+            fold_notes(&mut notes, n);
+        }
+        let memory = proc_status_mib("VmHWM:").map(|peak| MemoryStats {
+            rss_mib: all.memory.clone(),
+            peak_rss_mib: peak,
+        });
+        self.runner
+            .finish(threads, all, notes, memory, Some(workers))
+    }
+}
+
+/// What one worker's frames leave for the summary of the whole run: every number is
+/// kept with its frame's index, so worker 0 can put the shares back in frame order.
+#[derive(Debug, Default, Serialize, Deserialize)]
+pub struct Share {
+    /// Frames processed.
+    frames: usize,
+    /// Frames `--resume` left out.
     resumed: usize,
-    memory: Option<MemoryStats>,
+    /// `(frame index, ms)` per timed stage: the source, then each node.
+    timings: Vec<Vec<(usize, f64)>>,
+    /// `(frame index, notes)`, when kept for another worker.
+    notes: Vec<(usize, FrameNotes)>,
+    /// Frames dropped by `on_error: skip_frame`.
+    skipped: Vec<(usize, SkippedFrame)>,
+    /// Each node's partial results ([`Node::partial`]), by position.
+    partials: Vec<Option<Vec<u8>>>,
+    /// `[frames done, resident MiB]` samples.
+    memory: Vec<(usize, f64)>,
+}
+
+impl Share {
+    /// The share as bytes for worker 0.
+    pub fn encode(&self) -> Result<Vec<u8>, String> {
+        crate::share::encode(self)
+    }
+
+    /// A share from [`Share::encode`]'s bytes.
+    pub fn decode(bytes: &[u8]) -> Result<Share, String> {
+        crate::share::decode(bytes)
+    }
+}
+
+/// What the run loop gives back: the share, and the notes already folded (a run on
+/// one worker folds them as it goes).
+struct Worked {
+    share: Share,
+    notes: Vec<BTreeMap<String, NoteStats>>,
+    memory: Vec<(usize, f64)>,
 }
 
 struct Runner<'a> {
@@ -407,20 +614,46 @@ impl<'a> Runner<'a> {
 
     fn run(self, threads: usize) -> Result<RunSummary, RunError> {
         let frames = self.source.frames().to_vec();
-        let todo: Vec<usize> = (0..frames.len())
+        let all: Vec<usize> = (0..frames.len()).collect();
+        let worked = self.process(&frames, &all, false)?;
+        let memory = proc_status_mib("VmHWM:").map(|peak| MemoryStats {
+            rss_mib: worked.memory.clone(),
+            peak_rss_mib: peak,
+        });
+        self.finish(threads, worked.share, worked.notes, memory, None)
+    }
+
+    /// Runs the frames `todo` (indices into `frames`, in order) through the graph, in
+    /// batches; `keep_notes` keeps every frame's notes for another worker to fold.
+    fn process(
+        &self,
+        frames: &[FrameInfo],
+        todo: &[usize],
+        keep_notes: bool,
+    ) -> Result<Worked, RunError> {
+        let asked = todo.len();
+        let todo: Vec<usize> = todo
+            .iter()
+            .copied()
             .filter(|&i| !(self.opts.resume && self.has_results(&frames[i])))
             .collect();
-        let resumed = frames.len() - todo.len();
+        let threads = rayon::current_num_threads();
+        let mut w = Worked {
+            share: Share {
+                resumed: asked - todo.len(),
+                frames: todo.len(),
+                timings: vec![Vec::with_capacity(todo.len()); self.nodes.len() + 1],
+                ..Share::default()
+            },
+            notes: vec![BTreeMap::new(); self.nodes.len()],
+            memory: Vec::new(),
+        };
         let total = todo.len();
         let batch = (threads * 4).max(8);
-        let mut memory: Vec<(usize, f64)> = Vec::new();
-        let mut timings: Vec<Vec<f64>> = vec![Vec::with_capacity(total); self.nodes.len() + 1];
-        let mut notes: Vec<BTreeMap<String, NoteStats>> = vec![BTreeMap::new(); self.nodes.len()];
-        let mut skipped = Vec::new();
         let mut start = 0;
         while start < total {
             let end = (start + batch).min(total);
-            let mut states = self.load(&frames, &todo[start..end], &mut timings[0])?;
+            let mut states = self.load(frames, &todo[start..end], &mut w.share.timings[0])?;
             for (k, node) in self.nodes.iter().enumerate() {
                 let cn = &self.graph.nodes[k];
                 let results: Vec<Option<Result<f64, String>>> = match node {
@@ -459,7 +692,7 @@ impl<'a> Runner<'a> {
                 for (st, r) in states.iter_mut().zip(results) {
                     match r {
                         None => {}
-                        Some(Ok(ms)) => timings[k + 1].push(ms),
+                        Some(Ok(ms)) => w.share.timings[k + 1].push((st.index, ms)),
                         Some(Err(e)) if cn.on_error == OnError::SkipFrame => {
                             tracing::warn!("skipping the frame: {e}");
                             let info = &frames[st.index];
@@ -474,30 +707,33 @@ impl<'a> Runner<'a> {
                     }
                 }
             }
-            skipped.extend(states.iter().filter_map(|st| st.skipped.clone()));
-            self.tap(&frames, &states)?;
-            fold_notes(&mut notes, &states);
+            w.share.skipped.extend(
+                states
+                    .iter()
+                    .filter_map(|st| st.skipped.clone().map(|s| (st.index, s))),
+            );
+            self.tap(frames, &states)?;
+            let noted = states.iter().map(|st| (st.index, numbers(&st.notes)));
+            if keep_notes {
+                w.share.notes.extend(noted);
+            } else {
+                for (_, n) in noted {
+                    fold_notes(&mut w.notes, &n);
+                }
+            }
             drop(states);
             if (end / MEMORY_EVERY > start / MEMORY_EVERY || end == total)
                 && let Some(mib) = proc_status_mib("VmRSS:")
             {
-                memory.push((end, mib));
+                w.memory.push((end, mib));
             }
             start = end;
             if let Some(p) = &self.opts.progress {
                 p(end, total);
             }
         }
-        let memory = proc_status_mib("VmHWM:").map(|peak| MemoryStats {
-            rss_mib: memory,
-            peak_rss_mib: peak,
-        });
-        let extra = Extra {
-            skipped,
-            resumed,
-            memory,
-        };
-        self.finish(total, threads, timings, notes, extra)
+        w.share.memory = w.memory.clone();
+        Ok(w)
     }
 
     /// Whether every node that writes per-frame results has this frame's on disk (and
@@ -518,7 +754,7 @@ impl<'a> Runner<'a> {
         &self,
         frames: &[FrameInfo],
         indices: &[usize],
-        times: &mut Vec<f64>,
+        times: &mut Vec<(usize, f64)>,
     ) -> Result<Vec<FrameState>, RunError> {
         let seed = self.graph.spec.seed;
         let loaded: Vec<_> = indices
@@ -545,7 +781,7 @@ impl<'a> Runner<'a> {
                     frame_label(&frames[i])
                 )));
             }
-            times.push(ms);
+            times.push((i, ms));
             let mut slots = vec![None; self.graph.slots];
             slots[0] = Some(Value::from(f.cloud));
             states.push(FrameState {
@@ -653,13 +889,14 @@ impl<'a> Runner<'a> {
 
     fn finish(
         self,
-        frames: usize,
         threads: usize,
-        timings: Vec<Vec<f64>>,
+        share: Share,
         notes: Vec<BTreeMap<String, NoteStats>>,
-        extra: Extra,
+        memory: Option<MemoryStats>,
+        workers: Option<usize>,
     ) -> Result<RunSummary, RunError> {
         let spec = &self.graph.spec;
+        let frames = share.frames;
         let mut metrics = BTreeMap::new();
         for (k, node) in self.nodes.iter().enumerate() {
             let cn = &self.graph.nodes[k];
@@ -687,9 +924,12 @@ impl<'a> Runner<'a> {
             }
         }
         let mut stats = BTreeMap::new();
-        stats.insert(self.source_id.to_string(), TimingStats::of(&timings[0]));
-        for (k, cn) in self.graph.nodes.iter().enumerate() {
-            stats.insert(cn.id.clone(), TimingStats::of(&timings[k + 1]));
+        let ids =
+            std::iter::once(self.source_id).chain(self.graph.nodes.iter().map(|n| n.id.as_str()));
+        for (id, mut t) in ids.zip(share.timings) {
+            t.sort_by_key(|(i, _)| *i);
+            let ms: Vec<f64> = t.into_iter().map(|(_, ms)| ms).collect();
+            stats.insert(id.to_string(), TimingStats::of(&ms));
         }
         let summary = RunSummary {
             graph: spec.name.clone(),
@@ -706,9 +946,10 @@ impl<'a> Runner<'a> {
                 .filter(|(_, n)| !n.is_empty())
                 .map(|(cn, n)| (cn.id.clone(), n))
                 .collect(),
-            skipped: extra.skipped,
-            resumed: extra.resumed,
-            memory: extra.memory,
+            skipped: share.skipped.into_iter().map(|(_, s)| s).collect(),
+            resumed: share.resumed,
+            memory,
+            workers,
         };
         let json = serde_json::to_value(&summary).unwrap_or(Json::Null);
         for (k, node) in self.nodes.iter().enumerate() {

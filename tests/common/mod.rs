@@ -136,3 +136,27 @@ pub fn check_report(page: &Path) -> usize {
     assert_eq!((img.width(), img.height()), (1400, 2000));
     n
 }
+
+/// Every file under `dir` (relative path → bytes), `summary.json` left out; files that
+/// vanish while listed (a running writer's temp files) are left out too.
+pub fn result_files(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.file_name().is_some_and(|n| n != "summary.json")
+                && let Ok(bytes) = std::fs::read(&p)
+            {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                out.insert(rel, bytes);
+            }
+        }
+    }
+    out
+}

@@ -87,7 +87,7 @@ impl Plugin for Boxes {
 }
 
 /// The scores of one pair of boxes.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BoxScore {
     /// 3-D IoU; `None` when a box has no volume.
     pub iou: Option<f64>,
@@ -120,7 +120,7 @@ pub fn score_box(truth: &Obb, pred: &Obb, unit: f64) -> BoxScore {
     }
 }
 
-#[derive(Default)]
+#[derive(Default, serde::Serialize, serde::Deserialize)]
 struct FrameBoxes {
     has_truth: bool,
     objects: usize,
@@ -173,6 +173,14 @@ impl Node for BoxesNode {
         }
         self.frames.insert(ctx.index, rec);
         Ok(out.with("objects", objects.clone()))
+    }
+
+    fn partial(&self) -> NodeResult<Option<Vec<u8>>> {
+        self.frames.partial()
+    }
+
+    fn merge(&self, bytes: &[u8]) -> NodeResult<()> {
+        self.frames.merge(bytes)
     }
 
     fn finish(&self, _: &FinishContext) -> NodeResult<Option<Metrics>> {

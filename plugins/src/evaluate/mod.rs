@@ -32,7 +32,8 @@ pub fn register(r: &mut Registry) {
     r.add(tracking::Tracking);
 }
 
-/// Per-frame results of a stateless evaluator, keyed by frame index.
+/// Per-frame results of a stateless evaluator, keyed by frame index (merged across the
+/// workers of a spread run by index).
 pub(crate) struct PerFrame<T>(Mutex<BTreeMap<usize, T>>);
 
 impl<T> PerFrame<T> {
@@ -51,6 +52,23 @@ impl<T> PerFrame<T> {
     pub fn with<R>(&self, f: impl FnOnce(&BTreeMap<usize, T>) -> R) -> R {
         let map = self.0.lock().unwrap_or_else(|e| e.into_inner());
         f(&map)
+    }
+}
+
+impl<T: serde::Serialize + serde::de::DeserializeOwned> PerFrame<T> {
+    /// The results so far, for worker 0 of a spread run ([`Node::partial`]).
+    pub fn partial(&self) -> NodeResult<Option<Vec<u8>>> {
+        let map = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        Ok(Some(flow_core::share::encode(&*map)?))
+    }
+
+    /// Takes in another worker's results ([`Node::merge`]); frame indices keep them in
+    /// frame order, so `finish` adds them up as if one worker had seen every frame.
+    pub fn merge(&self, bytes: &[u8]) -> NodeResult<()> {
+        let other: BTreeMap<usize, T> = flow_core::share::decode(bytes)?;
+        let mut map = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        map.extend(other);
+        Ok(())
     }
 }
 

@@ -86,7 +86,7 @@ impl Plugin for Recognition {
 type Cell = (Option<usize>, Option<usize>);
 
 /// One frame's entries.
-#[derive(Default)]
+#[derive(Default, serde::Serialize, serde::Deserialize)]
 struct FrameCells {
     has_truth: bool,
     objects: usize,
@@ -152,6 +152,14 @@ impl Node for RecognitionNode {
         }
         self.frames.insert(ctx.index, rec);
         Ok(out.with("objects", objects.clone()))
+    }
+
+    fn partial(&self) -> NodeResult<Option<Vec<u8>>> {
+        self.frames.partial()
+    }
+
+    fn merge(&self, bytes: &[u8]) -> NodeResult<()> {
+        self.frames.merge(bytes)
     }
 
     fn finish(&self, ctx: &FinishContext) -> NodeResult<Option<Metrics>> {

@@ -116,7 +116,7 @@ impl Plugin for Segmentation {
 }
 
 /// One frame's counts.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FrameScore {
     /// True objects counted.
     pub true_objects: usize,
@@ -134,6 +134,7 @@ pub struct FrameScore {
     pub ari: Option<f64>,
 }
 
+#[derive(serde::Serialize, serde::Deserialize)]
 struct FrameRecord {
     condition: String,
     objects: usize,
@@ -174,6 +175,14 @@ impl Node for SegmentationNode {
             },
         );
         Ok(out.with("objects", objects.clone()))
+    }
+
+    fn partial(&self) -> NodeResult<Option<Vec<u8>>> {
+        self.frames.partial()
+    }
+
+    fn merge(&self, bytes: &[u8]) -> NodeResult<()> {
+        self.frames.merge(bytes)
     }
 
     fn finish(&self, _: &FinishContext) -> NodeResult<Option<Metrics>> {

@@ -173,7 +173,7 @@ impl Plugin for Tracking {
 }
 
 /// Counts and sums of one sequence (or of all pooled).
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Scores {
     /// Frames scored.
     pub frames: usize,
@@ -280,6 +280,8 @@ impl Scores {
 #[derive(Default)]
 struct Sequence {
     name: String,
+    /// Index of the first frame scored (orders sequences merged from other workers).
+    first: usize,
     scores: Scores,
     /// Per true track: the track id of the hypothesis it was last matched to (`None`:
     /// a hypothesis without a track id).
@@ -297,6 +299,14 @@ struct Sequence {
 
 /// A position and, when known, a rotation.
 type Pose = (Vector3<f64>, Option<Matrix3<f64>>);
+
+/// What a worker of a spread run hands to worker 0: its frames without truth and each
+/// sequence's scores with its first frame.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Partial {
+    frames_without_truth: usize,
+    sequences: Vec<(usize, String, Scores)>,
+}
 
 /// The node: the current sequence and the finished ones.
 pub struct TrackingNode {
@@ -421,6 +431,7 @@ impl TrackingNode {
 
         let seq = self.current.get_or_insert_with(|| Sequence {
             name: ctx.sequence.to_string(),
+            first: ctx.index,
             ..Default::default()
         });
         // 1. Keep still-valid correspondences.
@@ -583,6 +594,38 @@ impl StatefulNode for TrackingNode {
 
     fn reset(&mut self) {
         self.close();
+    }
+
+    fn partial(&mut self) -> NodeResult<Option<Vec<u8>>> {
+        self.close();
+        let part = Partial {
+            frames_without_truth: self.frames_without_truth,
+            sequences: self
+                .done
+                .iter()
+                .map(|s| (s.first, s.name.clone(), s.scores.clone()))
+                .collect(),
+        };
+        Ok(Some(flow_core::share::encode(&part)?))
+    }
+
+    fn merge(&mut self, bytes: &[u8]) -> NodeResult<()> {
+        let part: Partial = flow_core::share::decode(bytes)?;
+        self.close();
+        self.frames_without_truth += part.frames_without_truth;
+        self.done.extend(
+            part.sequences
+                .into_iter()
+                .map(|(first, name, scores)| Sequence {
+                    name,
+                    first,
+                    scores,
+                    ..Default::default()
+                }),
+        );
+        // Sequences in frame order, as one worker would have scored them.
+        self.done.sort_by_key(|s| s.first);
+        Ok(())
     }
 
     fn finish(&mut self, _: &FinishContext) -> NodeResult<Option<Metrics>> {
