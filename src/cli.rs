@@ -715,13 +715,8 @@ fn execute_spread(
         }
     );
     let t = Instant::now();
-    match crate::cluster::run_graph(
-        cluster,
-        Arc::new(graph),
-        Arc::clone(registry),
-        opts,
-        threads,
-    ) {
+    let job = crate::cluster::Job { graph, opts };
+    match crate::cluster::run_graph(cluster, job, Arc::clone(registry), threads) {
         Ok(Some(summary)) => Ok((summary, t.elapsed().as_secs_f64())),
         Ok(None) => {
             eprintln!("flow run: this process's frames are done; process 0 writes summary.json");

@@ -2,17 +2,20 @@
 //! several hosts (`--workers W --processes N --process I --hostfile F`, timely's own
 //! `-w/-n/-p/-h`).
 //!
-//! `flow run` spreads frames ([`run_graph`]); see [`Spread`] for how a run is cut and
-//! merged.
+//! Two ways of cutting the work, both with worker 0 introducing numbered records and
+//! timely's exchange sending record k to worker `k mod peers`:
 //!
-//! A driver (`flow sweep`, `flow compare`) cuts its job into numbered units (a sweep
-//! point, a (variant, trial) pair). Worker 0 introduces the unit numbers; each goes to
-//! worker `k mod peers` by timely's exchange, which runs it and sends its result (text)
-//! back to worker 0. The process holding worker 0 gets every result in unit order and
-//! writes the merged summary; per-unit result folders are written by whichever worker ran
-//! the unit, so with several hosts the output folder must be shared. A unit's own run
-//! is the single-process rayon runtime, so results equal a run without these flags.
+//! - [`run_jobs`]: the frames of one or more graph runs (`flow run`, a sweep's points,
+//!   a comparison's test runs). A unit is a (run, frame) — or (run, sequence) for a
+//!   graph with a tracker — and worker 0 merges every worker's share of each run into
+//!   one summary ([`Spread`]), equal to the single-process one.
+//! - [`run_units`]: whole units that return a text, in unit order, to worker 0 (a
+//!   comparison's (variant, trial) trainings).
+//!
+//! Result files are written by whichever worker made them, so with several hosts the
+//! output folder must be shared.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
@@ -52,6 +55,11 @@ impl ClusterArgs {
     /// Workers in this process (1 unless given).
     pub fn local_workers(&self) -> usize {
         self.workers.unwrap_or(1).max(1)
+    }
+
+    /// Whether timely takes these flags (a hostfile that exists, ...).
+    pub fn config_ok(&self) -> Result<(), String> {
+        self.config().map(|_| ())
     }
 
     /// Timely's configuration, through its own argument parser.
@@ -134,58 +142,106 @@ where
 /// Why a spread run stopped: the exit status and the message.
 pub type RunFailure = (i32, String);
 
-/// A worker's share as sent to worker 0, or why it has none.
+/// A worker's share of one run as sent to worker 0, or why it has none.
 type EncodedShare = Result<Vec<u8>, RunFailure>;
 
-/// `flow run` spread over the workers ([`Spread`]): each worker builds the graph,
-/// runs the units (frames, or sequences for a graph with a tracker) that timely's
-/// exchange sends it — unit `k` to worker `k mod peers` — and sends its share to
-/// worker 0, which merges the shares and writes `summary.json`. The summary comes back
-/// on the process holding worker 0, `None` on the others. A failure on any worker
-/// fails the run, naming the worker (and, from the runtime, the node and frame).
+/// What a worker sends worker 0: its index and its share of each run, by run.
+type WorkerShares = (usize, Vec<(usize, EncodedShare)>);
+
+/// A graph with its run options: one of the runs [`run_jobs`] spreads.
+pub struct Job {
+    /// The checked graph.
+    pub graph: CheckedGraph,
+    /// Where its results go, its models, taps.
+    pub opts: RunOptions,
+}
+
+/// `flow run` spread over the workers ([`Spread`]): the summary on the process holding
+/// worker 0, `None` on the others.
 pub fn run_graph(
     cluster: &ClusterArgs,
-    graph: Arc<CheckedGraph>,
+    job: Job,
     registry: Arc<Registry>,
-    opts: RunOptions,
     threads: usize,
 ) -> Result<Option<RunSummary>, RunFailure> {
+    Ok(run_jobs(cluster, vec![job], registry, threads)?.and_then(|mut v| v.pop()))
+}
+
+/// Runs several graphs (a run, or a sweep's points) over the workers at once. Every
+/// job is cut into units ([`Spread`]: frames, or sequences for a graph with a
+/// tracker); worker 0 numbers the (job, unit) records and timely's exchange sends
+/// record k to worker k mod peers. A worker builds a job's graph when its first unit
+/// arrives, runs its units on `threads` threads, writes their files, and sends its
+/// share of each job to worker 0, which merges the shares job by job and writes each
+/// job's `summary.json`. The summaries, in job order, come back on the process
+/// holding worker 0, `None` on the others. A failure on any worker fails the run,
+/// naming the worker (and, from the runtime, the node and frame).
+pub fn run_jobs(
+    cluster: &ClusterArgs,
+    jobs: Vec<Job>,
+    registry: Arc<Registry>,
+    threads: usize,
+) -> Result<Option<Vec<RunSummary>>, RunFailure> {
     let config = cluster.config().map_err(|e| (EXIT_INVALID, e))?;
+    let jobs = Arc::new(jobs);
     let guards = timely::execute(config, move |worker| {
         let index = worker.index();
         let peers = worker.peers();
-        let spread = Spread::new(&graph, &registry, &opts);
-        let n = match (&spread, index) {
-            (Ok(s), 0) => s.units(),
-            _ => 0,
-        };
-        let mine: Arc<Mutex<Vec<usize>>> = Arc::default();
+        let build = |j: usize| Spread::new(&jobs[j].graph, &registry, &jobs[j].opts);
+        // Worker 0 builds every job: it numbers their units and finishes them all.
+        let mut spreads: BTreeMap<usize, Result<Spread, RunError>> = BTreeMap::new();
+        let mut records: Vec<(u64, usize, usize)> = Vec::new();
+        if index == 0 {
+            for j in 0..jobs.len() {
+                let s = build(j);
+                for u in 0..s.as_ref().map_or(0, Spread::units) {
+                    records.push((records.len() as u64, j, u));
+                }
+                spreads.insert(j, s);
+            }
+        }
+        let mine: Arc<Mutex<Vec<(u64, usize, usize)>>> = Arc::default();
         let sink = Arc::clone(&mine);
         worker.dataflow::<u64, _, _>(|scope| {
-            (0..n)
-                .collect::<Vec<usize>>()
+            records
                 .to_stream(scope)
                 .container::<Vec<_>>()
-                .exchange(|k| *k as u64)
-                .inspect(move |k| {
+                .exchange(|r| r.0)
+                .inspect(move |r| {
                     if let Ok(mut v) = sink.lock() {
-                        v.push(*k);
+                        v.push(*r);
                     }
                 });
         });
         while worker.step() {}
-        let units = mine.lock().map(|v| v.clone()).unwrap_or_default();
-        let share: Result<Vec<u8>, RunFailure> = match &spread {
-            Ok(s) => s
-                .run(&units, threads, index)
-                .map_err(|e| failure(e, index))
-                .and_then(|sh| sh.encode().map_err(|e| (EXIT_FAILED, e))),
-            Err(e) => Err((EXIT_INVALID, format!("worker {index}: {e}"))),
-        };
-        let got: Arc<Mutex<Vec<(usize, EncodedShare)>>> = Arc::default();
+        let mut units: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+        for (_, j, u) in mine.lock().map(|v| v.clone()).unwrap_or_default() {
+            units.entry(j).or_default().push(u);
+        }
+        let mut sent: Vec<(usize, EncodedShare)> = Vec::new();
+        for (j, units) in units {
+            let spread = spreads.entry(j).or_insert_with(|| build(j));
+            let share = match spread {
+                Ok(s) => s
+                    .run(&units, threads, index)
+                    .map_err(|e| failure(e, index))
+                    .and_then(|sh| sh.encode().map_err(|e| (EXIT_FAILED, e))),
+                Err(e) => Err((EXIT_INVALID, format!("worker {index}: {e}"))),
+            };
+            let failed = share.is_err();
+            sent.push((j, share));
+            if index != 0 {
+                // Only worker 0 needs the graph again.
+                spreads.remove(&j);
+            }
+            if failed {
+                break;
+            }
+        }
+        let got: Arc<Mutex<Vec<WorkerShares>>> = Arc::default();
         let sink = Arc::clone(&got);
         worker.dataflow::<u64, _, _>(|scope| {
-            vec![(index, share)]
+            vec![(index, sent)]
                 .to_stream(scope)
                 .container::<Vec<_>>()
                 .exchange(|_| 0)
@@ -207,28 +263,42 @@ pub fn run_graph(
                 format!("{} of {peers} workers reported", got.len()),
             ));
         }
-        let mut shares = Vec::with_capacity(peers);
-        for (_, r) in got {
-            shares.push(Share::decode(&r?).map_err(|e| (EXIT_FAILED, e))?);
+        // Every worker's shares by job, workers in order; the first failure stops all.
+        let mut by_job: BTreeMap<usize, Vec<(usize, Share)>> = BTreeMap::new();
+        for (w, list) in got {
+            for (j, r) in list {
+                let share = Share::decode(&r?).map_err(|e| (EXIT_FAILED, e))?;
+                by_job.entry(j).or_default().push((w, share));
+            }
         }
-        let spread = spread.map_err(|e| failure(e, 0))?;
-        let own = shares.remove(0);
-        spread
-            .finish(own, shares, threads, peers)
-            .map(Some)
-            .map_err(|e| failure(e, 0))
+        let mut summaries = Vec::with_capacity(jobs.len());
+        for (j, spread) in spreads {
+            let spread = spread.map_err(|e| failure(e, 0))?;
+            let mut shares = by_job.remove(&j).unwrap_or_default();
+            let own = match shares.first() {
+                Some((0, _)) => shares.remove(0).1,
+                _ => spread.run(&[], threads, 0).map_err(|e| failure(e, 0))?,
+            };
+            let others = shares.into_iter().map(|(_, s)| s).collect();
+            summaries.push(
+                spread
+                    .finish(own, others, threads, peers)
+                    .map_err(|e| failure(e, 0))?,
+            );
+        }
+        Ok(Some(summaries))
     })
     .map_err(|e| (EXIT_INVALID, format!("timely: {e}")))?;
-    let mut summary = None;
+    let mut summaries = None;
     for g in guards.join() {
         match g {
-            Ok(Ok(Some(s))) => summary = Some(s),
+            Ok(Ok(Some(s))) => summaries = Some(s),
             Ok(Ok(None)) => {}
             Ok(Err(e)) => return Err(e),
             Err(e) => return Err((EXIT_FAILED, format!("a timely worker stopped: {e}"))),
         }
     }
-    Ok(summary)
+    Ok(summaries)
 }
 
 /// A runtime error on worker `index` as an exit status and message.
@@ -246,25 +316,6 @@ pub fn unit_threads(cluster: &ClusterArgs, threads: Option<usize>) -> usize {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         (cores / cluster.local_workers()).max(1)
     })
-}
-
-/// [`run_units`] for a command `flow <what>`: the results on process 0; on the others, or
-/// on failure, the exit status once the outcome is said on stderr.
-pub fn spread<F>(cluster: &ClusterArgs, n: usize, what: &str, run: F) -> Result<Vec<String>, i32>
-where
-    F: Fn(usize) -> UnitResult + Send + Sync + 'static,
-{
-    match run_units(cluster, n, run) {
-        Ok(Some(texts)) => Ok(texts),
-        Ok(None) => {
-            eprintln!("flow {what}: this process's units are done; process 0 writes the table");
-            Err(0)
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            Err(crate::cli::EXIT_FAILED)
-        }
-    }
 }
 
 #[cfg(test)]

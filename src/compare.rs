@@ -11,6 +11,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use flow_core::check::CheckedGraph;
 use flow_core::plugin::Mode;
 use flow_core::registry::Registry;
 use flow_core::runtime::{RunOptions, RunSummary};
@@ -184,43 +185,16 @@ pub fn cmd_compare(
     let trials = trials.or(file_trials).unwrap_or(5).max(1);
     let out = out.unwrap_or_else(|| PathBuf::from(format!("out/compare-{}", spec.name)));
     let mut results: Vec<Vec<Trial>> = variants.iter().map(|_| Vec::new()).collect();
-    let nv = variants.len();
     if cluster.enabled() {
-        // Unit k is trial k / nv of variant k mod nv, as the loop below takes them.
-        let unit_threads = crate::cluster::unit_threads(&cluster, threads);
-        let (reg, a, vs, o) = (
-            Arc::clone(registry),
-            args.clone(),
-            Arc::new(variants.clone()),
-            out.clone(),
-        );
-        let run = move |k: usize| {
-            let (t, v) = (k / nv, &vs[k % nv]);
-            eprintln!(
-                "flow compare: variant `{}`, trial {}/{trials}",
-                v.name,
-                t + 1
-            );
-            let r = run_trial(&reg, &a, v, t, &o, unit_threads).map_err(|code| {
-                format!(
-                    "variant `{}` trial {t} stopped (exit status {code})",
-                    v.name
-                )
-            })?;
-            serde_json::to_string(&r).map_err(|e| e.to_string())
-        };
-        let texts = match crate::cluster::spread(&cluster, trials * nv, "compare", run) {
-            Ok(t) => t,
-            Err(code) => return code,
-        };
-        for (k, text) in texts.iter().enumerate() {
-            match serde_json::from_str::<Trial>(text) {
-                Ok(r) => results[k % nv].push(r),
-                Err(e) => {
-                    eprintln!("error: a worker's result did not decode: {e}");
-                    return crate::cli::EXIT_FAILED;
-                }
+        match compare_spread(registry, args, &variants, trials, &out, threads, &cluster) {
+            Ok(Some(r)) => results = r,
+            Ok(None) => {
+                eprintln!(
+                    "flow compare: this process's frames are done; process 0 writes the table"
+                );
+                return 0;
             }
+            Err(code) => return code,
         }
     } else {
         let threads = threads_or_all(threads);
@@ -261,14 +235,23 @@ pub fn cmd_compare(
     }
 }
 
-fn run_trial(
+/// A trial of a variant, set up: the swapped graph and its `--set`s, and the run options
+/// (results and models under `OUT/<variant>/trial<t>/`).
+struct TrialSetup {
+    args: GraphArgs,
+    swaps: Vec<(String, String)>,
+    graph: CheckedGraph,
+    opts: RunOptions,
+}
+
+fn setup_trial(
     registry: &Registry,
     args: &GraphArgs,
     v: &Variant,
     trial: usize,
     out: &std::path::Path,
     threads: usize,
-) -> Result<Trial, i32> {
+) -> Result<TrialSetup, i32> {
     // The variant's settings, then the command line's `--set` (the user's last word).
     let mut vargs = args.clone();
     vargs.set = v
@@ -291,14 +274,116 @@ fn run_trial(
         ..RunOptions::default()
     };
     let graph = load_swapped(registry, &vargs, Mode::Run, &swaps)?;
-    let (_, train_s) = train(registry, &vargs, &swaps, &opts)?;
-    let (summary, _) = execute(registry, &graph, opts)?;
-    Ok(Trial {
-        scores: scores(&graph, &summary),
+    Ok(TrialSetup {
+        args: vargs,
+        swaps,
+        graph,
+        opts,
+    })
+}
+
+/// Trains a trial's learners on the graph's `train` source; the seconds it took.
+fn train_trial(registry: &Registry, s: &TrialSetup) -> Result<f64, i32> {
+    Ok(train(registry, &s.args, &s.swaps, &s.opts)?.1)
+}
+
+/// A trial's result from its test run's summary.
+fn trial_result(v: &Variant, graph: &CheckedGraph, summary: &RunSummary, train_s: f64) -> Trial {
+    Trial {
+        scores: scores(graph, summary),
         metrics: json!(summary.metrics),
         train_s,
-        infer_ms_per_object: per_object_ms(&summary, &v.node),
-    })
+        infer_ms_per_object: per_object_ms(summary, &v.node),
+    }
+}
+
+fn run_trial(
+    registry: &Registry,
+    args: &GraphArgs,
+    v: &Variant,
+    trial: usize,
+    out: &std::path::Path,
+    threads: usize,
+) -> Result<Trial, i32> {
+    let s = setup_trial(registry, args, v, trial, out, threads)?;
+    let train_s = train_trial(registry, &s)?;
+    let (summary, _) = execute(registry, &s.graph, s.opts.clone())?;
+    Ok(trial_result(v, &s.graph, &summary, train_s))
+}
+
+/// The comparison on timely workers, in two rounds: the (variant, trial) trainings are
+/// the units of the first (unit k: trial k / nv of variant k mod nv), and every
+/// (variant, trial, frame) of the test runs a unit of the second ([`run_jobs`]). The
+/// results per variant on the process holding worker 0, `None` on the others.
+///
+/// [`run_jobs`]: crate::cluster::run_jobs
+fn compare_spread(
+    registry: &Arc<Registry>,
+    args: &GraphArgs,
+    variants: &[Variant],
+    trials: usize,
+    out: &std::path::Path,
+    threads: Option<usize>,
+    cluster: &crate::cluster::ClusterArgs,
+) -> Result<Option<Vec<Vec<Trial>>>, i32> {
+    let unit_threads = crate::cluster::unit_threads(cluster, threads);
+    let nv = variants.len();
+    let (reg, a, vs, o) = (
+        Arc::clone(registry),
+        args.clone(),
+        Arc::new(variants.to_vec()),
+        out.to_path_buf(),
+    );
+    let train_unit = move |k: usize| {
+        let (t, v) = (k / nv, &vs[k % nv]);
+        eprintln!(
+            "flow compare: training variant `{}`, trial {}/{trials}",
+            v.name,
+            t + 1
+        );
+        let fail = |code| {
+            format!(
+                "variant `{}` trial {t} stopped (exit status {code})",
+                v.name
+            )
+        };
+        let s = setup_trial(&reg, &a, v, t, &o, unit_threads).map_err(fail)?;
+        train_trial(&reg, &s)
+            .map(|secs| secs.to_string())
+            .map_err(fail)
+    };
+    if let Err(e) = crate::cluster::ClusterArgs::config_ok(cluster) {
+        eprintln!("error: {e}");
+        return Err(EXIT_INVALID);
+    }
+    let train_s = crate::cluster::run_units(cluster, trials * nv, train_unit).map_err(|e| {
+        eprintln!("error: {e}");
+        crate::cli::EXIT_FAILED
+    })?;
+    let mut jobs = Vec::with_capacity(trials * nv);
+    let mut graphs = Vec::with_capacity(trials * nv);
+    for k in 0..trials * nv {
+        let s = setup_trial(registry, args, &variants[k % nv], k / nv, out, unit_threads)?;
+        graphs.push(s.graph.clone());
+        jobs.push(crate::cluster::Job {
+            graph: s.graph,
+            opts: s.opts,
+        });
+    }
+    let summaries = crate::cluster::run_jobs(cluster, jobs, Arc::clone(registry), unit_threads)
+        .map_err(|(code, e)| {
+            eprintln!("error: {e}");
+            code
+        })?;
+    let (Some(summaries), Some(train_s)) = (summaries, train_s) else {
+        return Ok(None);
+    };
+    let mut results: Vec<Vec<Trial>> = variants.iter().map(|_| Vec::new()).collect();
+    for (k, (graph, summary)) in graphs.iter().zip(&summaries).enumerate() {
+        let secs = train_s[k].parse().unwrap_or(f64::NAN);
+        results[k % nv].push(trial_result(&variants[k % nv], graph, summary, secs));
+    }
+    Ok(Some(results))
 }
 
 /// The score keys every variant has, headline ones first.

@@ -7,9 +7,10 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use flow_core::check::CheckedGraph;
 use flow_core::plugin::Mode;
 use flow_core::registry::Registry;
-use flow_core::runtime::RunOptions;
+use flow_core::runtime::{RunOptions, RunSummary};
 use flow_core::svalue::{SKind, SValue};
 use serde_json::{Value as Json, json};
 
@@ -212,25 +213,32 @@ pub fn cmd_sweep(
     };
     let out = out.unwrap_or_else(|| PathBuf::from(format!("out/sweep-{}", spec.name)));
     let rows: Vec<Json> = if cluster.enabled() {
-        // Each worker's runs share the cores of its process.
+        // Every (point, frame) is a unit; each worker's runs share the cores of its process.
         let unit_threads = crate::cluster::unit_threads(&cluster, threads);
-        let (reg, a, pts) = (
-            Arc::clone(registry),
-            args.clone(),
-            Arc::new(grid_points.clone()),
-        );
-        let (o, m, n) = (out.clone(), models.clone(), grid_points.len());
-        let run = move |k: usize| {
-            sweep_point(&reg, &a, (k, n), &pts[k], &o, unit_threads, &m)
-                .map(|row| row.to_string())
-                .map_err(|code| format!("sweep point {k} stopped (exit status {code})"))
-        };
-        match crate::cluster::spread(&cluster, n, "sweep", run) {
-            Ok(texts) => texts
+        let n = grid_points.len();
+        let mut jobs = Vec::with_capacity(n);
+        for (k, point) in grid_points.iter().enumerate() {
+            match point_job(registry, args, (k, n), point, &out, unit_threads, &models) {
+                Ok((graph, opts)) => jobs.push(crate::cluster::Job { graph, opts }),
+                Err(code) => return code,
+            }
+        }
+        let graphs: Vec<_> = jobs.iter().map(|j| j.graph.clone()).collect();
+        match crate::cluster::run_jobs(&cluster, jobs, Arc::clone(registry), unit_threads) {
+            Ok(Some(summaries)) => graphs
                 .iter()
-                .map(|t| serde_json::from_str(t).unwrap_or(Json::Null))
+                .zip(&grid_points)
+                .zip(&summaries)
+                .map(|((g, point), s)| point_row(g, point, s, busy_seconds(s)))
                 .collect(),
-            Err(code) => return code,
+            Ok(None) => {
+                eprintln!("flow sweep: this process's frames are done; process 0 writes the table");
+                return 0;
+            }
+            Err((code, e)) => {
+                eprintln!("error: {e}");
+                return code;
+            }
         }
     } else {
         let threads = threads_or_all(threads);
@@ -302,8 +310,8 @@ fn headline_columns(report: &Json) -> Vec<(String, String)> {
         .collect()
 }
 
-/// Runs point `k` of `n` of the sweep; its row of the table.
-fn sweep_point(
+/// The checked graph and run options of point `k` of `n`, its model trained if missing.
+fn point_job(
     registry: &Registry,
     args: &GraphArgs,
     (k, n): (usize, usize),
@@ -311,7 +319,7 @@ fn sweep_point(
     out: &Path,
     threads: usize,
     models: &Path,
-) -> Result<Json, i32> {
+) -> Result<(CheckedGraph, RunOptions), i32> {
     let label: Vec<String> = point.iter().map(|(a, v)| format!("{a}={v}")).collect();
     eprintln!("flow sweep: point {}/{n}: {}", k + 1, label.join(" "));
     let mut pargs = args.clone();
@@ -324,7 +332,40 @@ fn sweep_point(
         ..RunOptions::default()
     };
     train_missing(registry, &pargs, &graph, &opts)?;
+    Ok((graph, opts))
+}
+
+/// Runs point `k` of `n` of the sweep; its row of the table.
+fn sweep_point(
+    registry: &Registry,
+    args: &GraphArgs,
+    at: (usize, usize),
+    point: &[(String, String)],
+    out: &Path,
+    threads: usize,
+    models: &Path,
+) -> Result<Json, i32> {
+    let (graph, opts) = point_job(registry, args, at, point, out, threads, models)?;
     let (summary, secs) = execute(registry, &graph, opts)?;
+    Ok(point_row(&graph, point, &summary, secs))
+}
+
+/// Seconds a spread point's frames took, summed over the workers (source and nodes).
+fn busy_seconds(s: &RunSummary) -> f64 {
+    s.timings
+        .values()
+        .map(|t| t.mean_ms * t.count as f64)
+        .sum::<f64>()
+        / 1e3
+}
+
+/// A point's row of the table: its settings, scores, the swept nodes' per-frame means.
+fn point_row(
+    graph: &CheckedGraph,
+    point: &[(String, String)],
+    summary: &RunSummary,
+    secs: f64,
+) -> Json {
     // The swept nodes' own per-frame numbers (clusters found, ...) ride along.
     let mut notes = serde_json::Map::new();
     for (key, _) in point {
@@ -335,15 +376,16 @@ fn sweep_point(
             }
         }
     }
-    Ok(json!({
+    json!({
         "set": point.iter().map(|(a, v)| (a.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
-        "scores": scores(&graph, &summary),
+        "scores": scores(graph, summary),
         "frame_means": notes,
         "seconds": secs,
         "frames": summary.frames,
-    }))
+    })
 }
 
+/// Prints the table: a row per point, the axes then the score columns.
 fn print_table(axes: &[Axis], report: &Json, columns: &[(String, String)]) {
     let rows = report["sweep"]["points"]
         .as_array()

@@ -165,7 +165,7 @@ fn a_bad_hostfile_or_a_process_without_processes_is_refused() {
         ]
         .concat(),
     );
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2), "a bad command line");
     assert!(text(&o).1.contains("no/such/file"), "{}", text(&o).1);
     let o = flow(&[&SWEEP[..], &["--process", "1"]].concat());
     assert_eq!(

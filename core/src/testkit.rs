@@ -542,6 +542,18 @@ impl Node for LearnNode {
             .note("objects", 1.0))
     }
 
+    /// In `flow run` it reports its model, the same on every worker: nothing to hand on.
+    fn partial(&self) -> NodeResult<Option<Vec<u8>>> {
+        Ok((!self.training).then(Vec::new))
+    }
+
+    fn merge(&self, _: &[u8]) -> NodeResult<()> {
+        match self.training {
+            false => Ok(()),
+            true => Err(crate::plugin::NodeError::new("a learner trains on one worker")),
+        }
+    }
+
     fn finish(&self, ctx: &FinishContext) -> NodeResult<Option<Metrics>> {
         let seen = *self.seen.lock().map_err(|_| "poisoned")?;
         let mut m = Metrics::new();
