@@ -284,7 +284,10 @@ fn a_run_over_two_processes_on_loopback_equals_the_single_process_run() {
     let o = flow(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(o.status.success(), "{}", text(&o).1);
     let s = summary(&workers);
-    assert_eq!((s["resumed"].clone(), s["frames"].clone()), (5.into(), 0.into()));
+    assert_eq!(
+        (s["resumed"].clone(), s["frames"].clone()),
+        (5.into(), 0.into())
+    );
     assert_eq!(result_files(&workers), expected.0);
 }
 

@@ -550,7 +550,9 @@ impl Node for LearnNode {
     fn merge(&self, _: &[u8]) -> NodeResult<()> {
         match self.training {
             false => Ok(()),
-            true => Err(crate::plugin::NodeError::new("a learner trains on one worker")),
+            true => Err(crate::plugin::NodeError::new(
+                "a learner trains on one worker",
+            )),
         }
     }
 

@@ -230,6 +230,12 @@ fn run_all<M: Measurement>(
     g.bench_function("obb_pipe_a", |b| {
         b.iter(|| black_box(describe::pca_obb(&pipe.points)))
     });
+    g.bench_function("obb_minimal_pipe_a", |b| {
+        b.iter(|| black_box(describe::minimal_obb(&pipe.points)))
+    });
+    g.bench_function("obb_minimal_car", |b| {
+        b.iter(|| black_box(describe::minimal_obb(&car.points)))
+    });
 }
 
 criterion_group!(benches, bench);

@@ -380,3 +380,52 @@ fn our_cvfh_matches_pcl() {
         assert_eq!(r2.regions.len(), pcl_regions.len(), "{name}: our normals");
     }
 }
+
+/// Whether every point of `c` lies in box `o`, within `tol` metres.
+fn contains(o: &flow_core::truth::Obb, c: &PointCloud, tol: f64) -> bool {
+    c.points.iter().all(|p| {
+        (0..3).all(|k| {
+            let t: f64 = (0..3)
+                .map(|i| (f64::from(p[i]) - o.center[i]) * o.rotation[i][k])
+                .sum();
+            t.abs() <= 0.5 * o.extent[k] + tol
+        })
+    })
+}
+
+#[test]
+fn minimal_boxes_are_within_a_thousandth_of_open3d_s() {
+    let Some(dir) = reference_dir() else { return };
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/reference/obb_minimal_o3d_clusters.json"
+    );
+    let text = std::fs::read_to_string(path).expect("read reference");
+    let o3d: serde_json::Value = serde_json::from_str(&text).expect("json");
+    for name in CLUSTERS {
+        let c = cloud(&dir, &format!("cluster_{name}.pcd"));
+        let r = &o3d["clusters"][name];
+        let volume = |o: &flow_core::truth::Obb| o.extent.iter().product::<f64>();
+        let m = describe::minimal_obb(&c.points).expect("box");
+        let p = describe::pca_obb(&c.points).expect("box");
+        let (ours, theirs) = (volume(&m), r["minimal_volume"].as_f64().unwrap());
+        eprintln!(
+            "{name}: minimal {ours:.6e} (Open3D {theirs:.6e}, ratio {:.4}), PCA {:.6e} (Open3D {:.6e})",
+            ours / theirs,
+            volume(&p),
+            r["pca_volume"].as_f64().unwrap()
+        );
+        assert!(
+            contains(&m, &c, 1e-6),
+            "{name}: a point outside the minimal box"
+        );
+        // Open3D searches boxes on hull edges too; ours rest on hull faces.
+        assert!(
+            ours <= theirs * 1.001,
+            "{name}: {ours} vs Open3D's {theirs}"
+        );
+        assert!(ours <= volume(&p), "{name}: larger than the PCA box");
+        // (Open3D's PCA box takes the covariance of the hull's vertices, ours of all
+        // points, so those differ by design.)
+    }
+}

@@ -24,7 +24,7 @@ pub use esf::{ESF_LEN, Esf, EsfParams, esf};
 pub use fpfh::{FPFH_LEN, Fpfh, FpfhParams, fpfh, pool_mean};
 pub use geometric::{Geometric, GeometricParams, geometric_features};
 pub use normals::{Neighbourhood, Normals, NormalsParams, NormalsResult, Orient, estimate_normals};
-pub use obb::{ObbMethod, ObbParams, OrientedBox, pca_obb};
+pub use obb::{ObbMethod, ObbParams, OrientedBox, minimal_obb, pca_obb};
 pub use pfh::pair_features;
 pub use projection::{Projection, ProjectionParams, projection_descriptor};
 pub use vfh::{VFH_LEN, Vfh, VfhOptions, VfhParams, vfh, vfh_given};
