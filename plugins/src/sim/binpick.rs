@@ -2,7 +2,8 @@
 
 use flow_core::prelude::*;
 use flow_core::seed::{frame_seed, rng};
-use parry3d::math::Vec3;
+use parry3d::math::{Pose, Vec3};
+use parry3d::query::PointQuery;
 use rand::Rng;
 
 use super::mesh::CLASSES;
@@ -116,24 +117,70 @@ pub fn build_scene(params: &BinpickParams, index: usize, seed: u64) -> (Scene, C
     (scene, camera, stacking)
 }
 
+/// A flying pixel lying within this distance of a part's surface (before range noise)
+/// is labelled with that part, metres.
+pub const FLYING_SNAP: f32 = 0.003;
+
+/// The truth of a flying pixel whose noise-free world point is `w`.
+///
+/// A flying pixel mixes two surfaces. Scored as segmentation, a return that lies on a
+/// part (within [`FLYING_SNAP`], nearer than any bin or table surface) is that part's
+/// point, since any segmenter groups it there; one left floating between surfaces, or
+/// nearest the bin, is background (-1).
+fn flying_instance(scene: &Scene, poses: &[Pose], w: Vec3) -> i32 {
+    let statics = scene
+        .slabs
+        .iter()
+        .map(|s| s.shape.distance_to_point(&s.pose, w, true))
+        .fold(f32::MAX, f32::min);
+    let (mut reach, mut best) = (FLYING_SNAP.min(statics), -1);
+    for (i, (p, pose)) in scene.parts.iter().zip(poses).enumerate() {
+        if let Some(proj) = p
+            .model
+            .mesh
+            .project_point_with_max_dist(pose, w, false, reach)
+        {
+            let d = (proj.point - w).length();
+            if d < reach {
+                (reach, best) = (d, i as i32);
+            }
+        }
+    }
+    best
+}
+
 /// Renders frame `index` of a `sim.binpick` run: the organized cloud and its truth.
 ///
 /// The same `(params, index, seed)` gives the same frame; noise draws from its own
-/// stream, so a noise-free render shows the same scene.
+/// stream, so a noise-free render shows the same scene. Instances: the part a pixel's
+/// ray hits, -1 for bin, table and invalid pixels; flying pixels as [`flying_instance`].
 pub fn render_scene(params: &BinpickParams, index: usize, seed: u64) -> SourceFrame {
+    render_scene_with(params, index, seed, true)
+}
+
+/// [`render_scene`]; `range_noise: false` leaves out the range noise but keeps flying
+/// pixels and dropouts (when `params.noise`), so a test can judge the truth exactly.
+pub fn render_scene_with(
+    params: &BinpickParams,
+    index: usize,
+    seed: u64,
+    range_noise: bool,
+) -> SourceFrame {
     let (scene, camera, _) = build_scene(params, index, seed);
     let hits = tof::cast(&scene, &camera);
     let mut noise_rng = rng(effective_seed(params, index, seed) ^ 0x6E01_5E5E_ED00_0001);
     let model = tof::SensorModel {
         grazing_limit_deg: params.grazing_limit_deg.map(|g| g as f32),
+        range_noise,
         ..tof::SensorModel::default()
     };
-    let image = tof::expose_with(
-        &hits,
-        &tof::Intrinsics::PICO_FLEXX,
-        &model,
-        params.noise.then_some(&mut noise_rng),
-    );
+    let k = tof::Intrinsics::PICO_FLEXX;
+    let mut image = tof::expose_with(&hits, &k, &model, params.noise.then_some(&mut noise_rng));
+    let poses: Vec<Pose> = scene.parts.iter().map(|p| p.pose()).collect();
+    for &(i, depth) in &image.flying {
+        let w = camera.to_world(k.ray(i % k.width, i / k.width) * depth);
+        image.instance[i] = flying_instance(&scene, &poses, w);
+    }
     let class: Vec<i32> = image
         .instance
         .iter()

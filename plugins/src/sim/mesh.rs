@@ -3,12 +3,14 @@
 //! Every part is a hollow tube swept along a path: an outer wall, an inner wall
 //! (the bore, wall about 2 mm) and annular end faces, so open ends show the bore.
 //! Each model also carries convex hulls of its outer wall, used for placement and
-//! interpenetration checks (they enclose the mesh's solid, bore included).
+//! interpenetration checks (they enclose the mesh's solid, bore included), and can
+//! build closed envelopes of its outer wall ([`Model::envelopes`]) for checks that must
+//! not share the hulls.
 
 use std::f32::consts::{FRAC_PI_2, FRAC_PI_6, PI, TAU};
 
 use parry3d::math::{Mat3, Vec3};
-use parry3d::shape::{ConvexPolyhedron, TriMesh};
+use parry3d::shape::{ConvexPolyhedron, TriMesh, TriMeshFlags};
 use rand::Rng;
 
 /// Class names, in class-index order.
@@ -63,7 +65,7 @@ pub struct StableSide {
 pub struct Model {
     /// The class.
     pub class: Class,
-    /// The closed triangle mesh (model frame, metres).
+    /// The closed triangle mesh, faces outward from the material (model frame, metres).
     pub mesh: TriMesh,
     /// Convex hulls that together enclose the solid (model frame).
     pub hulls: Vec<ConvexPolyhedron>,
@@ -73,6 +75,72 @@ pub struct Model {
     pub aabb_max: Vec3,
     /// Orientations it can rest in.
     pub sides: Vec<StableSide>,
+    /// Per swept piece, the first vertex index of each outer-wall ring, in path order.
+    pub outer_rings: Vec<Vec<u32>>,
+}
+
+impl Model {
+    /// One closed, outward-oriented mesh per swept piece: the outer wall with both
+    /// end rings capped flat, so the bore counts as solid (as for the hulls). Built
+    /// from the rendered outer-wall vertices, with pseudo-normals for containment
+    /// tests (`solid = true` queries); the part's solid is their union.
+    pub fn envelopes(&self) -> Vec<TriMesh> {
+        let all = self.mesh.vertices();
+        let n = SIDES as u32;
+        self.outer_rings
+            .iter()
+            .filter_map(|rings| {
+                if rings.len() < 2 {
+                    return None;
+                }
+                let mut vertices = Vec::with_capacity(rings.len() * SIDES + 2);
+                for &r in rings {
+                    vertices.extend_from_slice(all.get(r as usize..(r + n) as usize)?);
+                }
+                let centre = |ring: &[Vec3]| ring.iter().copied().sum::<Vec3>() / SIDES as f32;
+                let end = (rings.len() as u32 - 1) * n;
+                let caps = [
+                    centre(&vertices[..SIDES]),
+                    centre(&vertices[end as usize..]),
+                ];
+                let (bottom, top) = (vertices.len() as u32, vertices.len() as u32 + 1);
+                vertices.extend(caps);
+                let mut indices = Vec::new();
+                for w in 0..rings.len() as u32 - 1 {
+                    let (a, b) = (w * n, (w + 1) * n);
+                    for k in 0..n {
+                        let k1 = (k + 1) % n;
+                        indices.push([a + k, b + k1, b + k]);
+                        indices.push([a + k, a + k1, b + k1]);
+                    }
+                }
+                for k in 0..n {
+                    let k1 = (k + 1) % n;
+                    indices.push([bottom, k1, k]);
+                    indices.push([top, end + k, end + k1]);
+                }
+                // Flip all faces if the rings' handedness made them face inwards.
+                let volume: f32 = indices
+                    .iter()
+                    .map(|t| {
+                        let [a, b, c] = t.map(|i| vertices[i as usize]);
+                        a.dot(b.cross(c))
+                    })
+                    .sum();
+                if volume < 0.0 {
+                    for t in &mut indices {
+                        t.swap(1, 2);
+                    }
+                }
+                TriMesh::with_flags(
+                    vertices,
+                    indices,
+                    TriMeshFlags::ORIENTED | TriMeshFlags::HALF_EDGE_TOPOLOGY,
+                )
+                .ok()
+            })
+            .collect()
+    }
 }
 
 /// Radius profile of a ring.
@@ -114,6 +182,7 @@ struct Builder {
     vertices: Vec<Vec3>,
     indices: Vec<[u32; 3]>,
     hulls: Vec<ConvexPolyhedron>,
+    outer_rings: Vec<Vec<u32>>,
 }
 
 impl Builder {
@@ -132,8 +201,8 @@ impl Builder {
         let n = SIDES as u32;
         for k in 0..n {
             let k1 = (k + 1) % n;
-            self.indices.push([a + k, b + k, b + k1]);
-            self.indices.push([a + k, b + k1, a + k1]);
+            self.indices.push([a + k, b + k1, b + k]);
+            self.indices.push([a + k, a + k1, b + k1]);
         }
     }
 
@@ -141,6 +210,7 @@ impl Builder {
     /// the whole outer wall (straight parts), else one hull per segment.
     fn part(&mut self, stations: &[Station], one_hull: bool) {
         let outer: Vec<u32> = stations.iter().map(|s| self.ring(s, s.outer)).collect();
+        self.outer_rings.push(outer.clone());
         let inner: Vec<u32> = stations
             .iter()
             .map(|s| self.ring(s, Profile::Circle(s.inner)))
@@ -185,6 +255,7 @@ impl Builder {
             aabb_min: lo,
             aabb_max: hi,
             sides,
+            outer_rings: self.outer_rings,
         }
     }
 }
@@ -366,5 +437,47 @@ mod tests {
             assert!(!m.hulls.is_empty());
             assert!(!m.sides.is_empty());
         }
+    }
+
+    /// Signed volume of a closed mesh: positive when its faces point outward.
+    fn volume(m: &TriMesh) -> f32 {
+        let v = m.vertices();
+        m.indices()
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|i| v[i as usize]);
+                a.dot(b.cross(c)) / 6.0
+            })
+            .sum()
+    }
+
+    #[test]
+    fn meshes_face_outward_and_envelopes_fill_the_bore() {
+        use parry3d::query::PointQuery;
+        let mut r = rng(4);
+        for class in Class::ALL {
+            let m = sample(class, &mut r);
+            let envelopes = m.envelopes();
+            assert_eq!(envelopes.len(), m.outer_rings.len(), "{class:?}");
+            let material = volume(&m.mesh);
+            let filled: f32 = envelopes.iter().map(volume).sum();
+            // The wall is 2 mm of a ~10 mm radius: the material is 30-45 % of the filled tube.
+            assert!(
+                material > 0.0 && filled > 0.0,
+                "{class:?}: {material} {filled}"
+            );
+            assert!((0.3..0.45).contains(&(material / filled)), "{class:?}");
+            for e in &envelopes {
+                assert!(e.topology().is_some(), "{class:?}: envelope not closed");
+            }
+        }
+        // A straight tube's envelope: its axis inside, 1 mm past the wall outside.
+        let m = sample(Class::Straight, &mut r);
+        let e = &m.envelopes()[0];
+        let outer = m.aabb_max.x;
+        assert!(e.contains_local_point(Vec3::ZERO));
+        assert!(e.contains_local_point(Vec3::new(outer - 0.001, 0.0, 0.0)));
+        assert!(!e.contains_local_point(Vec3::new(outer + 0.001, 0.0, 0.0)));
+        assert!(!e.contains_local_point(Vec3::new(0.0, 0.0, m.aabb_max.z + 0.001)));
     }
 }

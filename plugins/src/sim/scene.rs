@@ -7,7 +7,7 @@ use std::f32::consts::TAU;
 
 use parry3d::math::{Mat3, Pose, Rot3 as Quat, Vec3};
 use parry3d::query::{ShapeCastOptions, cast_shapes, contact};
-use parry3d::shape::{Cuboid, Shape};
+use parry3d::shape::{ConvexPolyhedron, Cuboid, Shape};
 use rand::Rng;
 use rand_distr_free::normal;
 
@@ -153,53 +153,88 @@ fn statics(rng: &mut impl Rng) -> Vec<Slab> {
     ]
 }
 
-/// Distance the part at (`rotation`, `t`) can fall before touching `other`, up to `max`.
-fn fall_onto(model: &Model, rotation: Mat3, t: Vec3, other: &Placed, max: f32) -> f32 {
-    let pose = Pose::from_parts(t, Quat::from_mat3(&rotation));
-    let other_pose = other.pose();
-    let mut best = max;
-    for h1 in &model.hulls {
-        let a = h1.compute_aabb(&pose);
-        for h2 in &other.model.hulls {
-            let b = h2.compute_aabb(&other_pose);
-            let overlap_xy = a.mins.x <= b.maxs.x
-                && b.mins.x <= a.maxs.x
-                && a.mins.y <= b.maxs.y
-                && b.mins.y <= a.maxs.y;
-            if !overlap_xy || b.maxs.z < a.mins.z - best {
-                continue;
-            }
-            let opts = ShapeCastOptions::with_max_time_of_impact(best);
-            if let Ok(Some(hit)) =
-                cast_shapes(&pose, -Vec3::Z, h1, &other_pose, Vec3::ZERO, h2, opts)
-            {
-                best = best.min(hit.time_of_impact.max(0.0));
-            }
-        }
-    }
-    best
+/// Placement queries run in centimetres. parry's GJK tolerances are absolute (squared
+/// lengths, areas and volumes against one epsilon) and assume shapes about a unit
+/// across; in metres the millimetre features of these parts fall below them, so points
+/// 1.3 mm outside a hull test inside and contact distances come out millimetres off,
+/// both ways (parts found 7 mm deep in one another or 7 mm above their support).
+const QUERY_SCALE: f32 = 100.0;
+
+/// A part's collision hulls and pose in query units (see [`QUERY_SCALE`]).
+struct Collider {
+    hulls: Vec<ConvexPolyhedron>,
+    pose: Pose,
 }
 
-/// Signed distance between two placed parts' hulls: negative is penetration depth.
-pub fn separation(a: &Placed, b: &Placed, prediction: f32) -> f32 {
-    let (pa, pb) = (a.pose(), b.pose());
-    let mut best = f32::MAX;
-    for h1 in &a.model.hulls {
-        for h2 in &b.model.hulls {
-            // Both orders: GJK/EPA may miss a deep overlap in one of them.
-            for c in [
-                contact(&pa, h1, &pb, h2, prediction),
-                contact(&pb, h2, &pa, h1, prediction),
-            ]
-            .into_iter()
-            .flatten()
-            .flatten()
-            {
-                best = best.min(c.dist);
+impl Collider {
+    /// `model`'s hulls, scaled to query units, at (`rotation`, `t`) (metres).
+    fn new(model: &Model, rotation: Mat3, t: Vec3) -> Collider {
+        let hulls = model
+            .hulls
+            .iter()
+            .filter_map(|h| h.clone().scaled(Vec3::splat(QUERY_SCALE)))
+            .collect();
+        let mut c = Collider {
+            hulls,
+            pose: Pose::IDENTITY,
+        };
+        c.place(rotation, t);
+        c
+    }
+
+    /// Moves the collider to (`rotation`, `t`) (metres).
+    fn place(&mut self, rotation: Mat3, t: Vec3) {
+        self.pose = Pose::from_parts(t * QUERY_SCALE, Quat::from_mat3(&rotation));
+    }
+
+    /// Distance this part can fall before touching `other`, up to `max`, metres.
+    fn fall_onto(&self, other: &Collider, max: f32) -> f32 {
+        let mut best = max * QUERY_SCALE;
+        for h1 in &self.hulls {
+            let a = h1.compute_aabb(&self.pose);
+            for h2 in &other.hulls {
+                let b = h2.compute_aabb(&other.pose);
+                let overlap_xy = a.mins.x <= b.maxs.x
+                    && b.mins.x <= a.maxs.x
+                    && a.mins.y <= b.maxs.y
+                    && b.mins.y <= a.maxs.y;
+                if !overlap_xy || b.maxs.z < a.mins.z - best {
+                    continue;
+                }
+                let opts = ShapeCastOptions::with_max_time_of_impact(best);
+                if let Ok(Some(hit)) =
+                    cast_shapes(&self.pose, -Vec3::Z, h1, &other.pose, Vec3::ZERO, h2, opts)
+                {
+                    best = best.min(hit.time_of_impact.max(0.0));
+                }
             }
         }
+        best / QUERY_SCALE
     }
-    best
+
+    /// Signed distance between the two parts' hulls, metres: negative is penetration
+    /// depth; `prediction` (metres) bounds the distances reported exactly.
+    fn separation(&self, other: &Collider, prediction: f32) -> f32 {
+        let (pa, pb) = (&self.pose, &other.pose);
+        let prediction = prediction * QUERY_SCALE;
+        let mut best = f32::MAX;
+        for h1 in &self.hulls {
+            for h2 in &other.hulls {
+                // Both orders: GJK/EPA may miss a deep overlap in one of them.
+                for c in [
+                    contact(pa, h1, pb, h2, prediction),
+                    contact(pb, h2, pa, h1, prediction),
+                ]
+                .into_iter()
+                .flatten()
+                .flatten()
+                {
+                    best = best.min(c.dist);
+                }
+            }
+        }
+        best / QUERY_SCALE
+    }
 }
 
 /// Samples the class of the next part uniformly.
@@ -232,9 +267,11 @@ pub fn generate(stacking: Stacking, rng: &mut impl Rng) -> Scene {
         0.0,
     );
     let mut parts: Vec<Placed> = Vec::with_capacity(count);
+    let mut placed: Vec<Collider> = Vec::with_capacity(count);
     let mut attempts = 0;
     while parts.len() < count && attempts < 3000 {
         let model = mesh::sample(sample_class(rng), rng);
+        let mut collider = Collider::new(&model, Mat3::IDENTITY, Vec3::ZERO);
         for _ in 0..40 {
             attempts += 1;
             let yaw = rng.random_range(0.0..TAU);
@@ -266,8 +303,9 @@ pub fn generate(stacking: Stacking, rng: &mut impl Rng) -> Scene {
             let start = top + 0.01 - blo.z;
             let mut t = Vec3::new(t_xy.x, t_xy.y, start);
             let mut fall = start + blo.z;
-            for p in &parts {
-                fall = fall_onto(&model, rotation, t, p, fall);
+            collider.place(rotation, t);
+            for p in &placed {
+                fall = collider.fall_onto(p, fall);
             }
             t.z -= fall;
             let mut candidate = Placed {
@@ -279,9 +317,10 @@ pub fn generate(stacking: Stacking, rng: &mut impl Rng) -> Scene {
             // the current clearance can never interpenetrate.
             let mut resting = false;
             for _ in 0..30 {
-                let gap = parts
+                collider.place(rotation, candidate.translation);
+                let gap = placed
                     .iter()
-                    .map(|p| separation(&candidate, p, 0.02))
+                    .map(|p| collider.separation(p, 0.02))
                     .fold(candidate.lowest(), f32::min);
                 if gap <= 0.0003 {
                     resting = true;
@@ -297,11 +336,10 @@ pub fn generate(stacking: Stacking, rng: &mut impl Rng) -> Scene {
             } else {
                 -MAX_PENETRATION
             };
-            let ok = parts
-                .iter()
-                .all(|p| separation(&candidate, p, 0.05) >= need);
+            let ok = placed.iter().all(|p| collider.separation(p, 0.05) >= need);
             if ok {
                 parts.push(candidate);
+                placed.push(collider);
                 break;
             }
         }
@@ -323,63 +361,328 @@ mod rand_distr_free {
 
 #[cfg(test)]
 mod tests {
+    //! The physical rule checked independently of placement: no hulls, no GJK/EPA,
+    //! only the rendered outer walls ([`Model::envelopes`]) and dense samples of them.
+
     use super::*;
     use flow_core::seed::rng;
+    use parry3d::bounding_volume::{Aabb, BoundingVolume};
+    use parry3d::query::PointQuery;
+    use parry3d::shape::TriMesh;
+    use std::time::Instant;
 
-    fn check(stacking: Stacking, seed: u64) -> (f32, f32) {
-        let s = generate(stacking, &mut rng(seed));
+    /// Largest spacing of the surface samples, metres.
+    const SPACING: f32 = 0.0015;
+    /// How much a sampled gap may overstate the true one, metres. Every surface point
+    /// lies within SPACING / sqrt 3 of a sample (vertices and edges are sampled, so
+    /// sharp features are exact); off by that much between two curved surfaces of
+    /// radius >= 9 mm the gap grows by at most (SPACING / sqrt 3)^2 / 9 mm = 0.08 mm.
+    const SAMPLE_TOL: f32 = 0.0001;
+    /// Numerical slack for the bin's floor, walls and rim, metres.
+    const BIN_TOL: f32 = 0.0001;
+
+    /// A placed part as a solid: its world-posed envelopes and samples of their surface.
+    struct Solid {
+        pose: Pose,
+        envelopes: Vec<TriMesh>,
+        aabb: Aabb,
+        samples: Vec<Vec3>,
+    }
+
+    /// Points on triangle `t` at most `SPACING` from any of its points: the vertices,
+    /// points along the edges, and the centroids of a longest-edge bisection.
+    fn sample_triangle(t: [Vec3; 3], out: &mut Vec<Vec3>) {
+        for (a, b) in [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])] {
+            let n = ((b - a).length() / SPACING).ceil().max(1.0) as usize;
+            out.extend((0..n).map(|k| a + (b - a) * (k as f32 / n as f32)));
+        }
+        let mut stack = vec![t];
+        while let Some([a, b, c]) = stack.pop() {
+            let edges = [(b - a).length(), (c - b).length(), (a - c).length()];
+            let longest = edges.iter().copied().fold(0.0f32, f32::max);
+            if longest <= SPACING {
+                out.push((a + b + c) / 3.0);
+                continue;
+            }
+            // Rotate so that the longest edge is (p, q), then split it.
+            let [p, q, r] = if longest == edges[0] {
+                [a, b, c]
+            } else if longest == edges[1] {
+                [b, c, a]
+            } else {
+                [c, a, b]
+            };
+            let m = (p + q) / 2.0;
+            stack.push([p, m, r]);
+            stack.push([m, q, r]);
+        }
+    }
+
+    impl Solid {
+        fn new(p: &Placed) -> Solid {
+            let pose = p.pose();
+            let envelopes = p.model.envelopes();
+            assert_eq!(envelopes.len(), p.model.outer_rings.len(), "envelopes");
+            let mut samples = Vec::new();
+            for e in &envelopes {
+                assert!(e.topology().is_some(), "envelope is not a closed manifold");
+                for t in e.triangles() {
+                    sample_triangle([t.a, t.b, t.c], &mut samples);
+                }
+            }
+            for s in &mut samples {
+                *s = pose * *s;
+            }
+            // Exact bounds: the samples include every vertex.
+            let aabb = Aabb::from_points(samples.iter().copied());
+            Solid {
+                pose,
+                envelopes,
+                aabb,
+                samples,
+            }
+        }
+
+        /// How deep world point `w` lies inside the solid (0 outside): the largest
+        /// distance to the surface of an envelope containing it (exact away from where
+        /// envelopes overlap, a lower bound there).
+        fn depth(&self, w: Vec3) -> f32 {
+            let l = self.pose.inverse_transform_point(w);
+            self.envelopes
+                .iter()
+                .map(|e| {
+                    let proj = e.project_local_point(l, false);
+                    if proj.is_inside {
+                        (proj.point - l).length()
+                    } else {
+                        0.0
+                    }
+                })
+                .fold(0.0, f32::max)
+        }
+
+        /// Distance from world point `w` to the solid (0 inside), or `max` if not nearer.
+        fn distance(&self, w: Vec3, max: f32) -> f32 {
+            let l = self.pose.inverse_transform_point(w);
+            let mut best = max;
+            for e in &self.envelopes {
+                if let Some(proj) = e.project_local_point_with_max_dist(l, false, best) {
+                    let d = if proj.is_inside {
+                        0.0
+                    } else {
+                        (proj.point - l).length()
+                    };
+                    best = best.min(d);
+                }
+            }
+            best
+        }
+    }
+
+    fn aabb_gap(a: &Aabb, b: &Aabb) -> f32 {
+        (a.mins - b.maxs)
+            .max(b.mins - a.maxs)
+            .max(Vec3::ZERO)
+            .length()
+    }
+
+    fn aabb_point_gap(a: &Aabb, w: Vec3) -> f32 {
+        (a.mins - w).max(w - a.maxs).max(Vec3::ZERO).length()
+    }
+
+    /// Worst figures of the physical rule over the scenes checked.
+    #[derive(Default, Debug)]
+    struct Worst {
+        /// Deepest sample of one part inside another's solid, metres.
+        penetration: f32,
+        /// Largest support gap (to the floor, or to a part below the centre), metres.
+        gap: f32,
+        /// Closest approach of two separated parts, metres.
+        separated: f32,
+        samples: usize,
+    }
+
+    /// Records the formatted violation in `$out` unless the condition holds.
+    macro_rules! ensure {
+        ($out:expr, $cond:expr, $($msg:tt)*) => {
+            let holds: bool = $cond;
+            if !holds {
+                $out.push(format!($($msg)*));
+            }
+        };
+    }
+
+    /// Checks the physical rule on scene `s` of condition `stacking` (see
+    /// `parts_rest_physically`), adding its figures to `worst`; returns the violations.
+    fn check(stacking: Stacking, s: &Scene, worst: &mut Worst) -> Vec<String> {
+        let mut bad = Vec::new();
         let (lo, hi) = stacking.count_range();
-        assert!(
-            (lo..=hi).contains(&s.parts.len()),
-            "{stacking:?}: {} parts",
-            s.parts.len()
-        );
-        let mut worst_pen = 0.0f32;
-        let mut worst_float = 0.0f32;
-        for (i, a) in s.parts.iter().enumerate() {
-            let mut support = a.lowest();
-            for (j, b) in s.parts.iter().enumerate() {
-                if i != j {
-                    let d = separation(a, b, 0.05);
-                    support = support.min(d.max(0.0));
-                    worst_pen = worst_pen.max(-d);
-                    if stacking == Stacking::Separated {
-                        assert!(d > 0.003, "separated parts {i} and {j} at {d}");
+        let n = s.parts.len();
+        ensure!(bad, (lo..=hi).contains(&n), "{n} parts");
+        let solids: Vec<Solid> = s.parts.iter().map(Solid::new).collect();
+        let [ix, iy, rim] = [BIN_INNER[0] / 2.0, BIN_INNER[1] / 2.0, BIN_INNER[2]];
+        for (i, a) in solids.iter().enumerate() {
+            worst.samples += a.samples.len();
+            let (lo, hi) = (a.aabb.mins, a.aabb.maxs);
+            ensure!(
+                bad,
+                lo.z >= -BIN_TOL,
+                "part {i} below the floor at {}",
+                lo.z
+            );
+            ensure!(
+                bad,
+                hi.z <= rim + BIN_TOL,
+                "part {i} above the rim at {}",
+                hi.z
+            );
+            ensure!(
+                bad,
+                lo.x >= -ix - BIN_TOL && hi.x <= ix + BIN_TOL,
+                "part {i} through an end wall ({}, {})",
+                lo.x,
+                hi.x
+            );
+            ensure!(
+                bad,
+                lo.y >= -iy - BIN_TOL && hi.y <= iy + BIN_TOL,
+                "part {i} through a side wall ({}, {})",
+                lo.y,
+                hi.y
+            );
+            // Interpenetration: a's surface inside b's solid.
+            for (j, b) in solids.iter().enumerate() {
+                if i == j || !a.aabb.intersects(&b.aabb) {
+                    continue;
+                }
+                let mut pen = 0.0f32;
+                for &w in a
+                    .samples
+                    .iter()
+                    .filter(|&&w| b.aabb.contains_local_point(w))
+                {
+                    let d = b.depth(w);
+                    pen = pen.max(d);
+                }
+                ensure!(
+                    bad,
+                    pen <= MAX_PENETRATION,
+                    "part {i} {pen} m deep inside part {j}"
+                );
+                worst.penetration = worst.penetration.max(pen);
+            }
+            // Support: the floor, or a part touched below a's centre.
+            let floor = a.samples.iter().map(|w| w.z).fold(f32::MAX, f32::min);
+            let mut gap = floor.max(0.0);
+            let centre = a.aabb.center().z;
+            for (j, b) in solids.iter().enumerate() {
+                if i == j || aabb_gap(&a.aabb, &b.aabb) >= gap {
+                    continue;
+                }
+                for &w in &a.samples {
+                    if w.z <= centre && aabb_point_gap(&b.aabb, w) < gap {
+                        gap = b.distance(w, gap);
                     }
                 }
             }
-            worst_float = worst_float.max(support);
-            assert!(a.lowest() > -0.001, "part {i} below the floor");
-        }
-        assert!(
-            worst_pen <= MAX_PENETRATION,
-            "{stacking:?}: penetration {worst_pen}"
-        );
-        assert!(
-            worst_float <= 0.001,
-            "{stacking:?}: floating by {worst_float}"
-        );
-        (worst_pen, worst_float)
-    }
-
-    #[test]
-    fn parts_rest_without_interpenetration_and_counts_are_in_range() {
-        for (k, st) in [Stacking::Separated, Stacking::Piled, Stacking::Arbitrary]
-            .into_iter()
-            .enumerate()
-        {
-            let (pen, float) = check(st, 11 + k as u64);
-            eprintln!("{st:?}: max penetration {pen:.5} m, max gap {float:.5} m");
-        }
-    }
-
-    #[test]
-    #[ignore = "slow: many scenes"]
-    fn many_scenes_rest_physically() {
-        for seed in 0..20 {
-            for st in [Stacking::Separated, Stacking::Piled, Stacking::Arbitrary] {
-                check(st, seed);
+            ensure!(
+                bad,
+                gap <= MAX_PENETRATION + SAMPLE_TOL,
+                "part {i} floating {gap} m above its support"
+            );
+            worst.gap = worst.gap.max(gap);
+            if stacking == Stacking::Separated {
+                let mut near = f32::MAX;
+                for (j, b) in solids.iter().enumerate() {
+                    if i == j || aabb_gap(&a.aabb, &b.aabb) >= near {
+                        continue;
+                    }
+                    for &w in &a.samples {
+                        if aabb_point_gap(&b.aabb, w) < near {
+                            near = b.distance(w, near);
+                        }
+                    }
+                }
+                ensure!(
+                    bad,
+                    near > MAX_PENETRATION,
+                    "separated part {i} touches another ({near} m)"
+                );
+                worst.separated = worst.separated.min(near);
             }
+        }
+        bad
+    }
+
+    /// Checks every scene of `seeds` in each condition; fails listing the violations.
+    fn run(seeds: std::ops::Range<u64>) {
+        let mut failures = Vec::new();
+        for st in [Stacking::Separated, Stacking::Piled, Stacking::Arbitrary] {
+            let start = Instant::now();
+            let mut worst = Worst {
+                separated: f32::MAX,
+                ..Worst::default()
+            };
+            let mut failed = 0;
+            for seed in seeds.clone() {
+                let scene = generate(st, &mut rng(seed));
+                let bad = check(st, &scene, &mut worst);
+                failed += usize::from(!bad.is_empty());
+                failures.extend(bad.into_iter().map(|e| format!("{st:?} seed {seed}: {e}")));
+            }
+            let apart = if st == Stacking::Separated {
+                format!(", closest parts {:.6} m", worst.separated)
+            } else {
+                String::new()
+            };
+            eprintln!(
+                "{st:?}, {} scenes ({failed} failing): worst penetration {:.6} m, worst \
+                 support gap {:.6} m{apart}; {} surface samples, {:.1} s",
+                seeds.end - seeds.start,
+                worst.penetration,
+                worst.gap,
+                worst.samples,
+                start.elapsed().as_secs_f32()
+            );
+        }
+        assert!(failures.is_empty(), "{}", failures.join("\n"));
+    }
+
+    /// The physical rule on a few scenes of each condition: no part deeper than 1 mm
+    /// inside another, each within 1 mm (+ sampling slack) of the floor or of a part
+    /// below its centre, none below the floor, through the walls or above the rim,
+    /// and separated parts not touching; counts within the condition's range.
+    #[test]
+    fn parts_rest_physically() {
+        run(0..5);
+    }
+
+    /// The same rule on 100 scenes of each condition.
+    #[test]
+    #[ignore = "slow: 300 scenes; run in release"]
+    fn many_scenes_rest_physically() {
+        run(0..100);
+    }
+
+    /// The check can fail: a part resting on another moved 3 mm down, or lifted 3 mm,
+    /// is caught.
+    #[test]
+    fn sunk_or_lifted_parts_are_caught() {
+        let st = Stacking::Arbitrary;
+        let scene = generate(st, &mut rng(1));
+        let mut worst = Worst::default();
+        assert_eq!(check(st, &scene, &mut worst), Vec::<String>::new());
+        // Sink a part lying on another; lift the last one (nothing was dropped on it).
+        let Some(sunk) = scene.parts.iter().position(|p| p.lowest() > 0.005) else {
+            panic!("no part rests on another");
+        };
+        let lifted = scene.parts.len() - 1;
+        for (k, dz, what) in [(sunk, -0.003, "deep inside"), (lifted, 0.003, "floating")] {
+            let mut moved = scene.clone();
+            moved.parts[k].translation.z += dz;
+            let bad = check(st, &moved, &mut worst);
+            eprintln!("part {k} moved {dz} m: {bad:?}");
+            assert!(bad.iter().any(|e| e.contains(what)), "{bad:?}");
         }
     }
 }

@@ -549,6 +549,7 @@ impl TabletopSim {
         let model = SensorModel {
             max_depth: self.params.max_depth_m as f32,
             grazing_limit_deg: self.params.grazing_limit_deg.map(|g| g as f32),
+            ..SensorModel::default()
         };
         let mut noise_rng = rng(frame_seed(self.base_seed, "sim.tabletop.noise", index));
         let image = tof::expose_with(

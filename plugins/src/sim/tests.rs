@@ -3,7 +3,7 @@
 use parry3d::math::Vec3;
 use parry3d::query::PointQuery;
 
-use super::binpick::{BinpickParams, build_scene, render_scene};
+use super::binpick::{BinpickParams, build_scene, render_scene, render_scene_with};
 use super::scene::Stacking;
 use super::tof;
 
@@ -55,37 +55,119 @@ fn cloud_is_organized_with_nan_for_invalid() {
     }
 }
 
+/// How a truth test renders: noise off, noise without range noise, full noise.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Noise {
+    Off,
+    NoRange,
+    Full,
+}
+
+/// Worst distances found by [`check_truth`].
+#[derive(Default)]
+struct TruthStats {
+    /// Largest distance of an instance-labelled point to its part's mesh, metres.
+    worst: f32,
+    /// Instance-labelled points, and those farther than 3 mm from their mesh.
+    labelled: usize,
+    beyond_3mm: usize,
+    /// Flying pixels (valid), and those labelled with a part.
+    flying: usize,
+    flying_on_parts: usize,
+}
+
+/// Checks one frame's per-pixel truth against the posed meshes; see the test below.
+fn check_truth(st: Stacking, seed: u64, noise: Noise, stats: &mut TruthStats) {
+    let p = params(st, noise != Noise::Off);
+    let (scene, camera, _) = build_scene(&p, 0, seed);
+    let hits = tof::cast(&scene, &camera);
+    let f = render_scene_with(&p, 0, seed, noise == Noise::Full);
+    let truth = f.truth.unwrap_or_default();
+    let inst = truth.instance.unwrap_or_default();
+    let class = truth.class.unwrap_or_default();
+    assert_eq!(truth.objects.len(), scene.parts.len());
+    let poses: Vec<_> = scene.parts.iter().map(|q| q.pose()).collect();
+    let mut fg = 0;
+    for (i, q) in f.cloud.points.iter().enumerate() {
+        let w = camera.to_world(Vec3::new(q[0], q[1], q[2]));
+        // Without range noise only flying pixels leave their ray's hit (by >= 1 mm).
+        let flying = noise == Noise::NoRange && (hits[i].depth - q[2]).abs() > 1e-4;
+        stats.flying += usize::from(flying);
+        let Ok(id) = usize::try_from(inst[i]) else {
+            assert_eq!(
+                class[i], -1,
+                "{st:?} seed {seed}: pixel {i} class without instance"
+            );
+            if noise != Noise::NoRange || !w.is_finite() {
+                continue;
+            }
+            // Truth must not miss a part: a background point off every bin and table
+            // surface may not lie on a part.
+            let statics = scene
+                .slabs
+                .iter()
+                .map(|s| s.shape.distance_to_point(&s.pose, w, true))
+                .fold(f32::MAX, f32::min);
+            if statics > 0.001 {
+                for (j, part) in scene.parts.iter().enumerate() {
+                    let d = part.model.mesh.distance_to_point(&poses[j], w, false);
+                    assert!(
+                        d >= 0.0005,
+                        "{st:?} seed {seed}: background pixel {i} lies {d} m from part {j} \
+                         and {statics} m from the bin"
+                    );
+                }
+            }
+            continue;
+        };
+        fg += 1;
+        stats.flying_on_parts += usize::from(flying);
+        let part = &scene.parts[id];
+        assert_eq!(class[i], part.model.class.index() as i32, "pixel {i}");
+        let d = (part.model.mesh.project_point(&poses[id], w, false).point - w).length();
+        // Range noise moves a point along its ray by at most 5 sigma (documented model).
+        let allowance = if noise == Noise::Full {
+            let len = Vec3::from(*q).length();
+            5.0 * tof::range_sigma(len) / hits[i].cos_incidence.max(0.25).sqrt()
+        } else {
+            0.0
+        };
+        assert!(
+            d <= 0.003 + allowance,
+            "{st:?} seed {seed} {noise:?}: pixel {i} of part {id} lies {d} m off its mesh"
+        );
+        stats.worst = stats.worst.max(d);
+        stats.labelled += 1;
+        stats.beyond_3mm += usize::from(d > 0.003);
+    }
+    assert!(fg > 500, "{st:?}: only {fg} foreground points");
+}
+
+/// Every point labelled with a part lies within 3 mm of that part's posed mesh and
+/// carries its class, with noise off and with flying pixels and dropouts on (range
+/// noise off, so only the truth's geometry is judged); no background point off the
+/// bin lies on a part. With full noise the bound grows by 5 sigma of range noise.
 #[test]
 fn foreground_points_lie_on_their_meshes() {
-    let mut worst = 0.0f32;
-    for (k, st) in [Stacking::Piled, Stacking::Arbitrary]
-        .into_iter()
-        .enumerate()
-    {
-        let p = params(st, false);
-        let seed = 100 + k as u64;
-        let (scene, camera, _) = build_scene(&p, 0, seed);
-        let f = render_scene(&p, 0, seed);
-        let truth = f.truth.unwrap_or_default();
-        let inst = truth.instance.unwrap_or_default();
-        let class = truth.class.unwrap_or_default();
-        let mut fg = 0;
-        for (i, q) in f.cloud.points.iter().enumerate() {
-            let Ok(id) = usize::try_from(inst[i]) else {
-                continue;
-            };
-            fg += 1;
-            let part = &scene.parts[id];
-            assert_eq!(class[i], part.model.class.index() as i32);
-            let w = camera.to_world(Vec3::new(q[0], q[1], q[2]));
-            let proj = part.model.mesh.project_point(&part.pose(), w, false);
-            worst = worst.max((proj.point - w).length());
+    for noise in [Noise::Off, Noise::NoRange, Noise::Full] {
+        let mut stats = TruthStats::default();
+        for (k, st) in [Stacking::Separated, Stacking::Piled, Stacking::Arbitrary]
+            .into_iter()
+            .enumerate()
+        {
+            for seed in [100 + k as u64, 200 + k as u64] {
+                check_truth(st, seed, noise, &mut stats);
+            }
         }
-        assert!(fg > 500, "{st:?}: only {fg} foreground points");
-        assert_eq!(truth.objects.len(), scene.parts.len());
+        eprintln!(
+            "{noise:?}: max distance of a labelled point to its mesh {:.6} m; {} of {} \
+             beyond 3 mm; {} of {} flying pixels on parts",
+            stats.worst, stats.beyond_3mm, stats.labelled, stats.flying_on_parts, stats.flying
+        );
+        if noise == Noise::NoRange {
+            assert!(stats.flying > 1000, "{} flying pixels", stats.flying);
+        }
     }
-    eprintln!("max distance of a foreground point to its mesh: {worst:.6} m");
-    assert!(worst < 0.003, "{worst}");
 }
 
 #[test]

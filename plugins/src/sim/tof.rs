@@ -3,7 +3,8 @@
 //! Noise model (when enabled): range noise with sigma = 0.5 mm + 0.25 % of the range,
 //! growing at grazing incidence as `1 / sqrt(max(cos θ, 0.25))`; about 1 % of all
 //! pixels become "flying pixels" at depth edges, with a depth between the foreground
-//! and the background and no instance; 0.5 % of the pixels are dropped at random.
+//! and the background and no instance here (a simulator with the scene's geometry may
+//! label them, see [`Image::flying`]); 0.5 % of the pixels are dropped at random.
 //! Optionally, pixels seen at an incidence angle beyond a limit return nothing (NaN),
 //! as a real sensor loses grazing returns.
 //!
@@ -103,6 +104,8 @@ pub struct SensorModel {
     pub max_depth: f32,
     /// Pixels whose incidence angle exceeds this many degrees return NaN; `None` keeps them.
     pub grazing_limit_deg: Option<f32>,
+    /// Adds range noise when noise is on; `false` keeps flying pixels and dropouts only.
+    pub range_noise: bool,
 }
 
 impl Default for SensorModel {
@@ -110,6 +113,7 @@ impl Default for SensorModel {
         SensorModel {
             max_depth: MAX_DEPTH,
             grazing_limit_deg: None,
+            range_noise: true,
         }
     }
 }
@@ -215,6 +219,8 @@ pub struct Image {
     pub points: Vec<[f32; 3]>,
     /// Part index per pixel, -1 for background, flying and invalid pixels.
     pub instance: Vec<i32>,
+    /// The flying pixels that stayed valid: pixel index and depth before range noise.
+    pub flying: Vec<(usize, f32)>,
 }
 
 /// Turns hits into points, applying the noise model when `rng` is given.
@@ -235,6 +241,7 @@ pub fn expose_with<R: Rng>(
     let mut depth: Vec<f32> = hits.iter().map(|h| h.depth).collect();
     let mut instance: Vec<i32> = hits.iter().map(|h| h.instance).collect();
     let mut valid = vec![true; n];
+    let mut flying = Vec::new();
     if let Some(rng) = rng {
         // Flying pixels at depth edges.
         let edge_of = |i: usize| -> Option<f32> {
@@ -271,10 +278,12 @@ pub fn expose_with<R: Rng>(
                 let t: f32 = rng.random_range(0.1..0.9);
                 depth[i] = hits[i].depth + t * (other - hits[i].depth);
                 instance[i] = -1;
+                flying.push((i, depth[i]));
             }
         }
         // Range noise along the ray.
-        for (i, h) in hits.iter().enumerate() {
+        let noisy = if model.range_noise { hits } else { &[] };
+        for (i, h) in noisy.iter().enumerate() {
             let (u, v) = (i % width, i / width);
             let len = k.ray(u, v).length();
             let range = depth[i] * len;
@@ -310,5 +319,10 @@ pub fn expose_with<R: Rng>(
             instance[i] = -1;
         }
     }
-    Image { points, instance }
+    flying.retain(|&(i, _)| points[i][2].is_finite());
+    Image {
+        points,
+        instance,
+        flying,
+    }
 }
