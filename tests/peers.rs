@@ -67,3 +67,79 @@ fn pcl_and_open3d_read_what_we_write_in_every_encoding() {
     let b = std::fs::read(d.path().join("binary_compressed.ply")).unwrap();
     assert_eq!(a, b);
 }
+
+/// `flow sim binpick --frames 3`: PCL converts every frame and its per-pixel truth, and
+/// Open3D reads them as organized 224 × 171 clouds whose truth labels line up pixel for
+/// pixel with the frame's valid returns (a NaN pixel has no instance).
+#[test]
+#[ignore = "needs PCL (pcl_pcd2ply) and Python open3d"]
+fn pcl_and_open3d_read_simulated_frames_and_their_truth() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("sim");
+    flow(&[
+        "sim",
+        "binpick",
+        "--frames",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let mut frames = Vec::new();
+    let mut stack = vec![out.clone()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap().flatten() {
+            let p = e.path();
+            let name = p.file_name().unwrap().to_string_lossy().to_string();
+            if p.is_dir() {
+                stack.push(p);
+            } else if name.ends_with(".pcd") && !name.ends_with(".gt.pcd") {
+                frames.push(p);
+            }
+        }
+    }
+    frames.sort();
+    assert_eq!(frames.len(), 3, "{frames:?}");
+    for f in &frames {
+        let gt = f.with_extension("gt.pcd");
+        for file in [f, &gt] {
+            let ply = file.with_extension("ply");
+            let o = Command::new("pcl_pcd2ply")
+                .args([file, &ply])
+                .output()
+                .unwrap();
+            assert!(o.status.success() && ply.exists(), "{}", file.display());
+        }
+        let script = format!(
+            "import open3d as o3d, numpy as np\n\
+             a = o3d.io.read_point_cloud('{}', remove_nan_points=False)\n\
+             t = o3d.t.io.read_point_cloud('{}')\n\
+             p = np.asarray(a.points)\n\
+             assert len(p) == 224 * 171, len(p)\n\
+             inst = t.point['instance'].numpy().ravel()\n\
+             cls = t.point['class'].numpy().ravel()\n\
+             g = t.point['positions'].numpy()\n\
+             nan = np.isnan(p).any(1)\n\
+             assert len(inst) == len(p) and (inst[nan] < 0).all()\n\
+             assert np.abs(g[~nan] - p[~nan]).max() == 0\n\
+             assert (inst >= 0).sum() > 500 and ((cls >= 0) == (inst >= 0)).all()\n\
+             print((inst >= 0).sum(), 'object pixels', nan.sum(), 'NaN')\n",
+            f.display(),
+            gt.display()
+        );
+        let o = Command::new("python3")
+            .args(["-c", &script])
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{}: {}",
+            f.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        eprintln!(
+            "{}: {}",
+            f.display(),
+            String::from_utf8_lossy(&o.stdout).trim()
+        );
+    }
+}
