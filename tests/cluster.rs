@@ -39,54 +39,13 @@ fn a_sweep_over_two_processes_on_loopback_equals_the_single_process_sweep() {
     assert!(o.status.success(), "{}", text(&o).1);
 
     // Two processes of one worker each, on ports unlikely to be taken.
-    let base = 20_000 + (std::process::id() % 20_000) as u16;
-    let hosts = d.path().join("hosts");
-    std::fs::write(
-        &hosts,
-        format!("127.0.0.1:{base}\n127.0.0.1:{}\n", base + 1),
-    )
-    .unwrap();
     let spread = d.path().join("spread");
-    let args = |i: &str| {
-        let mut a: Vec<String> = SWEEP.iter().map(|s| s.to_string()).collect();
-        a.extend(
-            [
-                "--out",
-                spread.to_str().unwrap(),
-                "--processes",
-                "2",
-                "--process",
-                i,
-                "--hostfile",
-            ]
-            .map(String::from),
-        );
-        a.push(hosts.display().to_string());
-        a
-    };
-    let second = Command::new(env!("CARGO_BIN_EXE_flow"))
-        .args(args("1"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let first = Command::new(env!("CARGO_BIN_EXE_flow"))
-        .args(args("0"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .unwrap();
-    let second = second.wait_with_output().unwrap();
-    assert!(
-        first.status.success(),
-        "{}",
-        String::from_utf8_lossy(&first.stderr)
-    );
-    assert!(
-        second.status.success(),
-        "{}",
-        String::from_utf8_lossy(&second.stderr)
-    );
+    let mut args: Vec<String> = SWEEP.iter().map(|s| s.to_string()).collect();
+    args.extend(["--out".to_string(), spread.display().to_string()]);
+    let (first, second) = two_processes(d.path(), &args, 0);
+    let err = |o: &std::process::Output| String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(first.status.success(), "{}", err(&first));
+    assert!(second.status.success(), "{}", err(&second));
     assert!(String::from_utf8_lossy(&second.stderr).contains("process 0 writes the table"));
     assert_eq!(untimed(&spread), untimed(&single));
     for k in 0..3 {
@@ -177,9 +136,14 @@ fn a_bad_hostfile_or_a_process_without_processes_is_refused() {
 
 /// Starts `flow ARGS --processes 2 --process I --hostfile H` for I = 1 (in the
 /// background) and 0, on two loopback ports; returns both outputs, process 0's first.
-fn two_processes(dir: &Path, args: &[String]) -> (std::process::Output, std::process::Output) {
-    let base = 20_000 + (std::process::id() % 20_000) as u16 + 2;
-    let hosts = dir.join("hosts-run");
+fn two_processes(
+    dir: &Path,
+    args: &[String],
+    offset: u16,
+) -> (std::process::Output, std::process::Output) {
+    // Ports unlikely to be taken; `offset` keeps tests running at once apart.
+    let base = 20_000 + (std::process::id() % 20_000) as u16 + offset;
+    let hosts = dir.join("hosts");
     std::fs::write(
         &hosts,
         format!("127.0.0.1:{base}\n127.0.0.1:{}\n", base + 1),
@@ -255,7 +219,7 @@ fn a_run_over_two_processes_on_loopback_equals_the_single_process_run() {
     assert_eq!(expected.1["frames"], 5);
 
     let spread = d.path().join("spread");
-    let (first, second) = two_processes(d.path(), &binpick_run(&spread, &models));
+    let (first, second) = two_processes(d.path(), &binpick_run(&spread, &models), 2);
     let err = |o: &std::process::Output| String::from_utf8_lossy(&o.stderr).to_string();
     assert!(first.status.success(), "{}", err(&first));
     assert!(second.status.success(), "{}", err(&second));

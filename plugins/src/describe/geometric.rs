@@ -15,6 +15,7 @@
 use flow_core::prelude::*;
 
 use super::obb::pca_obb;
+use crate::geom::convex_hull_2d;
 
 /// Parameters of `describe.geometric` (none yet).
 #[derive(Deserialize, JsonSchema)]
@@ -23,33 +24,11 @@ pub struct GeometricParams {}
 
 impl Params for GeometricParams {}
 
-/// Area of the convex hull of 2-D points (Andrew's monotone chain).
-fn hull_area(mut p: Vec<[f64; 2]>) -> f64 {
-    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
-    p.dedup();
-    if p.len() < 3 {
+/// Area of the convex hull of 2-D points (shoelace over [`convex_hull_2d`]).
+fn hull_area(p: Vec<[f64; 2]>) -> f64 {
+    let hull: Vec<[f64; 2]> = convex_hull_2d(&p).iter().map(|&i| p[i]).collect();
+    if hull.len() < 3 {
         return 0.0;
-    }
-    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
-        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    };
-    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
-            Box::new(p.iter())
-        } else {
-            Box::new(p.iter().rev())
-        };
-        for &q in iter {
-            while hull.len() >= start + 2
-                && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
-            {
-                hull.pop();
-            }
-            hull.push(q);
-        }
-        hull.pop();
     }
     let n = hull.len();
     let twice: f64 = (0..n)

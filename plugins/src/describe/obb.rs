@@ -24,7 +24,7 @@
 use flow_core::prelude::*;
 use nalgebra::{Matrix3, Vector3};
 
-use crate::geom::{mean_and_covariance, sorted_eigen, to_f64};
+use crate::geom::{convex_hull_2d, mean_and_covariance, sorted_eigen, to_f64};
 
 /// How the box is fitted.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, JsonSchema)]
@@ -141,7 +141,7 @@ pub fn minimal_obb(points: &[[f32; 3]]) -> Option<Obb> {
 /// one side. A side of it lies on an edge of the points' convex hull (Freeman and
 /// Shapira), so every hull edge is tried. `None` for fewer than three hull points.
 fn min_area_rectangle(points: &[[f64; 2]]) -> Option<(f64, [f64; 2])> {
-    let hull = convex_hull_2d(points);
+    let hull: Vec<[f64; 2]> = convex_hull_2d(points).iter().map(|&i| points[i]).collect();
     if hull.len() < 3 {
         return None;
     }
@@ -166,39 +166,6 @@ fn min_area_rectangle(points: &[[f64; 2]]) -> Option<(f64, [f64; 2])> {
         }
     }
     best
-}
-
-/// Andrew's monotone chain: the convex hull of 2-D points, counter-clockwise, without
-/// collinear points.
-fn convex_hull_2d(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
-    let mut p = points.to_vec();
-    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
-    p.dedup();
-    if p.len() < 3 {
-        return p;
-    }
-    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
-        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    };
-    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
-            Box::new(p.iter())
-        } else {
-            Box::new(p.iter().rev())
-        };
-        for &q in iter {
-            while hull.len() >= start + 2
-                && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
-            {
-                hull.pop();
-            }
-            hull.push(q);
-        }
-        hull.pop();
-    }
-    hull
 }
 
 /// The box of the points `valid` of `points` along three orthonormal `axes`, in
