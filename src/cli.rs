@@ -232,6 +232,7 @@ pub fn main_with(registry: Registry) -> i32 {
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .try_init();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
@@ -368,20 +369,34 @@ pub(crate) fn load_swapped(
     mode: Mode,
     swaps: &[(String, String)],
 ) -> Result<CheckedGraph, i32> {
-    let fail = |r: Report| {
+    checked(registry, args, mode, swaps).map_err(|r| {
         eprintln!("{r}");
         EXIT_INVALID
-    };
-    let mut spec = spec::load(&args.graph).map_err(fail)?;
+    })
+}
+
+/// [`load_swapped`] without printing: the checked graph or the report.
+pub(crate) fn checked(
+    registry: &Registry,
+    args: &GraphArgs,
+    mode: Mode,
+    swaps: &[(String, String)],
+) -> Result<CheckedGraph, Report> {
+    let mut spec = spec::load(&args.graph)?;
     for (node, plugin) in swaps {
         let Some(n) = spec.nodes.iter_mut().find(|n| &n.id == node) else {
             let ids: Vec<&str> = spec.nodes.iter().map(|n| n.id.as_str()).collect();
-            eprintln!(
-                "error: {}: no node `{node}` to swap; the nodes are: {}",
-                args.graph.display(),
+            let msg = format!(
+                "no node `{node}` to swap; the nodes are: {}",
                 ids.join(", ")
             );
-            return Err(EXIT_INVALID);
+            let mut r = Report::default();
+            r.push(flow_core::diag::Diagnostic::new(
+                &spec.file,
+                Loc::default(),
+                msg,
+            ));
+            return Err(r);
         };
         if &n.plugin != plugin {
             n.plugin = plugin.clone();
@@ -421,9 +436,9 @@ pub(crate) fn load_swapped(
         }
     }
     if !report.is_empty() {
-        return Err(fail(report));
+        return Err(report);
     }
-    check(spec, registry, mode).map_err(fail)
+    check(spec, registry, mode)
 }
 
 fn source_id(mode: Mode) -> &'static str {

@@ -11,14 +11,17 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use flow_core::diag::{Diagnostic, Loc, Report, did_you_mean};
 use flow_core::plugin::Mode;
 use flow_core::registry::Registry;
 use flow_core::runtime::{RunOptions, RunSummary};
+use flow_core::spec::GraphSpec;
 use serde_json::{Value as Json, json};
 
 use crate::cli::{EXIT_INVALID, GraphArgs, execute, load_swapped, threads_or_all, train};
 use crate::experiment::{
-    cell, headline_keys, scores, set_text, short_key, split_list, write_summary,
+    Setup, cell, check_setups, headline_keys, scores, set_text, short_key, split_list,
+    write_summary,
 };
 use crate::stats::{mann_whitney, median, quantile};
 
@@ -155,6 +158,7 @@ pub fn cmd_compare(
             return EXIT_INVALID;
         }
     };
+    let from_file = variants.is_empty();
     let parsed = if variants.is_empty() {
         match spec.sections.get("compare") {
             Some(sec) => from_section(&sec.to_json()),
@@ -180,6 +184,9 @@ pub fn cmd_compare(
     if variants.len() < 2 {
         eprintln!("error: flow compare needs at least two variants");
         return EXIT_INVALID;
+    }
+    if let Err(code) = check_variants(registry, args, &spec, &variants, from_file) {
+        return code;
     }
     let trials = trials.or(file_trials).unwrap_or(5).max(1);
     let out = out.unwrap_or_else(|| PathBuf::from(format!("out/compare-{}", spec.name)));
@@ -261,6 +268,80 @@ pub fn cmd_compare(
     }
 }
 
+/// A variant's arguments and swap: its settings, then the command line's `--set` (the
+/// user's last word).
+fn setup(args: &GraphArgs, v: &Variant) -> Setup {
+    let mut vargs = args.clone();
+    vargs.set = v
+        .sets
+        .iter()
+        .map(|s| format!("{}.{s}", v.node))
+        .chain(args.set.iter().cloned())
+        .collect();
+    let swaps = v
+        .plugin
+        .iter()
+        .map(|p| (v.node.clone(), p.clone()))
+        .collect();
+    (vargs, swaps)
+}
+
+/// Checks every variant, for training and testing, before the first trial; mistakes in
+/// the file's `compare:` section point into the file.
+fn check_variants(
+    registry: &Registry,
+    args: &GraphArgs,
+    spec: &GraphSpec,
+    variants: &[Variant],
+    from_file: bool,
+) -> Result<(), i32> {
+    let section = spec
+        .sections
+        .get("compare")
+        .filter(|_| from_file)
+        .and_then(|s| s.get("variants"));
+    let entry = |name: &str| section.and_then(|s| s.value.get(name));
+    let mut report = Report::default();
+    for v in variants {
+        if !spec.nodes.iter().any(|n| n.id == v.node) {
+            let ids: Vec<&str> = spec.nodes.iter().map(|n| n.id.as_str()).collect();
+            let loc = entry(&v.name)
+                .and_then(|e| e.value.get("node"))
+                .map_or(Loc::default(), |e| e.value.loc);
+            let help = did_you_mean(&v.node, ids.iter().copied()).map_or_else(
+                || format!("the nodes are: {}", ids.join(", ")),
+                |s| format!("did you mean `{s}`?"),
+            );
+            let msg = format!(
+                "variant `{}` swaps node `{}`, which the graph does not have",
+                v.name, v.node
+            );
+            report.push(
+                Diagnostic::new(&spec.file, loc, msg)
+                    .field("node")
+                    .help(help),
+            );
+        }
+    }
+    if !report.is_empty() {
+        eprintln!("{report}");
+        return Err(EXIT_INVALID);
+    }
+    let setups: Vec<Setup> = variants.iter().map(|v| setup(args, v)).collect();
+    let locate = |key: &str, value: &str, about_key: bool| {
+        let (node, param) = key.split_once('.')?;
+        variants.iter().filter(|v| v.node == node).find_map(|v| {
+            let p = entry(&v.name)?.value.get("params")?.value.get(param)?;
+            if about_key {
+                Some(p.loc)
+            } else {
+                (set_text(&p.value.to_json()) == value).then_some(p.value.loc)
+            }
+        })
+    };
+    check_setups(registry, spec, &setups, &[Mode::Run, Mode::Train], locate)
+}
+
 fn run_trial(
     registry: &Registry,
     args: &GraphArgs,
@@ -269,19 +350,7 @@ fn run_trial(
     out: &std::path::Path,
     threads: usize,
 ) -> Result<Trial, i32> {
-    // The variant's settings, then the command line's `--set` (the user's last word).
-    let mut vargs = args.clone();
-    vargs.set = v
-        .sets
-        .iter()
-        .map(|s| format!("{}.{s}", v.node))
-        .chain(args.set.iter().cloned())
-        .collect();
-    let swaps: Vec<(String, String)> = v
-        .plugin
-        .iter()
-        .map(|p| (v.node.clone(), p.clone()))
-        .collect();
+    let (vargs, swaps) = setup(args, v);
     let dir = out.join(&v.name).join(format!("trial{trial}"));
     let opts = RunOptions {
         threads,

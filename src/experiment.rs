@@ -5,8 +5,73 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use flow_core::check::CheckedGraph;
+use flow_core::diag::{Loc, Report};
+use flow_core::plugin::Mode;
+use flow_core::registry::Registry;
 use flow_core::runtime::RunSummary;
+use flow_core::spec::GraphSpec;
 use serde_json::Value as Json;
+
+use crate::cli::{EXIT_INVALID, GraphArgs, checked};
+
+/// One configuration a driver will run: its arguments (with every `--set`) and swaps.
+pub(crate) type Setup = (GraphArgs, Vec<(String, String)>);
+
+/// Checks every configuration of a comparison or sweep in `modes` before anything runs
+/// (the engine's rule: no frame moves before the whole graph is checked). A problem with
+/// a `--set node.param=value` that the file's own section made points at the file where
+/// `locate(key, value, about_the_key)` finds it, not at the command line. Prints the
+/// first failing configuration's report.
+pub(crate) fn check_setups(
+    registry: &Registry,
+    spec: &GraphSpec,
+    setups: &[Setup],
+    modes: &[Mode],
+    locate: impl Fn(&str, &str, bool) -> Option<Loc>,
+) -> Result<(), i32> {
+    for (args, swaps) in setups {
+        for &mode in modes {
+            // Training reads the graph's own `train` source, never `--input`.
+            let args = match mode {
+                Mode::Train => GraphArgs {
+                    input: None,
+                    truth: None,
+                    ..args.clone()
+                },
+                Mode::Run => args.clone(),
+            };
+            if let Err(mut report) = checked(registry, &args, mode, swaps) {
+                relocate(&mut report, spec, &locate);
+                eprintln!("{report}");
+                return Err(EXIT_INVALID);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn relocate(
+    report: &mut Report,
+    spec: &GraphSpec,
+    locate: &impl Fn(&str, &str, bool) -> Option<Loc>,
+) {
+    for d in &mut report.diagnostics {
+        if d.source.path != Path::new("<command line>") {
+            continue;
+        }
+        let text = d.source.clone();
+        let set = text.text.strip_prefix("--set ").unwrap_or_default();
+        let Some((key, value)) = set.split_once('=') else {
+            continue;
+        };
+        let about_key = d.message.contains("unknown parameter") || d.message.contains("no node");
+        if let Some(loc) = locate(key, value, about_key) {
+            d.source = spec.file.clone();
+            d.loc = loc;
+            d.message = d.message.replace(&format!("`--set {set}`: "), "");
+        }
+    }
+}
 
 /// The numbers the evaluators (`evaluate.*` nodes) reported, flattened to
 /// `node.key.subkey` (arrays left out: confusion matrices stay in the JSON).

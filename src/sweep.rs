@@ -210,6 +210,43 @@ pub fn cmd_sweep(
             return EXIT_INVALID;
         }
     };
+    // Every point checked before the first runs; the grid's mistakes point into the file.
+    let setups: Vec<crate::experiment::Setup> = grid_points
+        .iter()
+        .map(|point| {
+            let mut pargs = args.clone();
+            pargs
+                .set
+                .extend(point.iter().map(|(a, v)| format!("{a}={v}")));
+            (pargs, Vec::new())
+        })
+        .collect();
+    let modes: &[Mode] = if spec.train.is_some() {
+        &[Mode::Run, Mode::Train]
+    } else {
+        &[Mode::Run]
+    };
+    let file_grid = spec
+        .sections
+        .get("sweep")
+        .filter(|_| grid.is_empty())
+        .and_then(|sec| sec.get("grid"));
+    let locate = |key: &str, value: &str, about_key: bool| {
+        let entry = file_grid?.value.get(key)?;
+        if about_key {
+            return Some(entry.loc);
+        }
+        match &entry.value.kind {
+            SKind::Seq(items) => items
+                .iter()
+                .find(|i| set_text(&i.to_json()) == value)
+                .map_or(Some(entry.loc), |i| Some(i.loc)),
+            _ => Some(entry.value.loc),
+        }
+    };
+    if let Err(code) = crate::experiment::check_setups(registry, &spec, &setups, modes, locate) {
+        return code;
+    }
     let out = out.unwrap_or_else(|| PathBuf::from(format!("out/sweep-{}", spec.name)));
     let rows: Vec<Json> = if cluster.enabled() {
         // Each worker's runs share the cores of its process.

@@ -242,7 +242,7 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
             None => {
                 let d = Diagnostic::new(
                     &spec.file,
-                    Loc::new(1, 1),
+                    spec.source.loc,
                     "the graph has no `train` source to train from",
                 )
                 .field(TRAIN_ID)
@@ -309,12 +309,14 @@ pub fn check(spec: GraphSpec, registry: &Registry, mode: Mode) -> Result<Checked
     // Wiring: resolve every input, check types, build the dependency graph.
     let mut dag: DiGraph<usize, ()> = DiGraph::new();
     let idx: Vec<_> = (0..spec.nodes.len()).map(|i| dag.add_node(i)).collect();
-    let by_id: HashMap<&str, usize> = spec
-        .nodes
-        .iter()
-        .enumerate()
-        .map(|(i, n)| (n.id.as_str(), i))
-        .collect();
+    // The node each id names: the first with it, as in `producers` (a duplicate or a
+    // reserved id is reported above, and must not add edges of its own).
+    let mut by_id: HashMap<&str, usize> = HashMap::new();
+    for (i, n) in spec.nodes.iter().enumerate() {
+        if n.id != SOURCE_ID && n.id != TRAIN_ID {
+            by_id.entry(n.id.as_str()).or_insert(i);
+        }
+    }
     let mut wiring: Vec<Vec<(&'static str, Option<usize>)>> = Vec::new();
     for (i, n) in spec.nodes.iter().enumerate() {
         let Some(entry) = registry

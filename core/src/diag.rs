@@ -123,9 +123,10 @@ impl fmt::Display for Diagnostic {
         }
         write!(f, "{}", self.message)?;
         if let Some(line) = self.source.line(self.loc.line) {
+            let (line, col) = snippet(line, self.loc.col as usize);
             let num = self.loc.line.to_string();
             let pad = " ".repeat(num.len());
-            let caret = " ".repeat(self.loc.col.saturating_sub(1) as usize);
+            let caret = " ".repeat(col.saturating_sub(1));
             write!(f, "\n {pad} |\n {num} | {line}\n {pad} | {caret}^")?;
         }
         if let Some(help) = &self.help {
@@ -133,6 +134,30 @@ impl fmt::Display for Diagnostic {
         }
         Ok(())
     }
+}
+
+/// Characters of a source line shown under a diagnostic.
+const SNIPPET: usize = 120;
+
+/// A line cut to [`SNIPPET`] characters around 1-based `col` (`…` marks a cut), and the
+/// column in what is shown.
+fn snippet(line: &str, col: usize) -> (String, usize) {
+    let chars: Vec<char> = line.chars().collect();
+    if chars.len() <= SNIPPET {
+        return (line.to_string(), col);
+    }
+    let start = col.saturating_sub(SNIPPET / 2).min(chars.len() - SNIPPET);
+    let end = start + SNIPPET;
+    let mut shown: String = if start > 0 {
+        "…".into()
+    } else {
+        String::new()
+    };
+    shown.extend(&chars[start..end]);
+    if end < chars.len() {
+        shown.push('…');
+    }
+    (shown, col - start + usize::from(start > 0))
 }
 
 /// All problems found in one check, in source order.
@@ -219,6 +244,21 @@ mod tests {
         assert_eq!(did_you_mean("min_pts", names), Some("min_points"));
         assert_eq!(did_you_mean("colour", names), None);
         assert_eq!(edit_distance("kitten", "sitting"), 3);
+    }
+
+    #[test]
+    fn long_lines_are_cut_around_the_column() {
+        let line = format!("{}X{}", "a".repeat(500), "b".repeat(500));
+        let (shown, col) = snippet(&line, 501);
+        assert_eq!(shown.chars().nth(col - 1), Some('X'));
+        assert!(shown.starts_with('…') && shown.ends_with('…'), "{shown}");
+        assert!(shown.chars().count() <= SNIPPET + 2);
+        assert_eq!(snippet("short", 3), ("short".to_string(), 3));
+        let (shown, col) = snippet(&line, 2);
+        assert_eq!(
+            (shown.chars().nth(col - 1), shown.starts_with('a')),
+            (Some('a'), true)
+        );
     }
 
     #[test]

@@ -261,7 +261,9 @@ pub fn parse_yaml(text: &str) -> Result<SValue, SyntaxError> {
                 .location()
                 .map(|l| Loc::new(l.line() as u32, l.column() as u32))
                 .unwrap_or_default();
-            let message = first_line(&e.to_string());
+            let message = without_position(&first_line(&e.to_string()))
+                .trim_end_matches(", set DuplicateKeyPolicy in Options if acceptable")
+                .to_string();
             Err(SyntaxError { loc, message })
         }
     }
@@ -281,6 +283,22 @@ pub fn parse_ron(text: &str) -> Result<SValue, SyntaxError> {
     let starts = line_starts(text);
     locate(text, &starts, &mut v, skip_trivia(text, 0));
     Ok(v)
+}
+
+/// The YAML parser's message without its `error: line L column C: ` prefix (the
+/// diagnostic gives the position).
+fn without_position(s: &str) -> &str {
+    let t = s.strip_prefix("error: ").unwrap_or(s);
+    match t.strip_prefix("line ").and_then(|r| r.split_once(": ")) {
+        Some((pos, msg))
+            if pos.split_once(" column ").is_some_and(|(l, c)| {
+                l.bytes().all(|b| b.is_ascii_digit()) && c.bytes().all(|b| b.is_ascii_digit())
+            }) =>
+        {
+            msg
+        }
+        _ => t,
+    }
 }
 
 fn first_line(s: &str) -> String {
@@ -444,6 +462,21 @@ mod tests {
         assert_eq!(r.loc, Loc::new(4, 20));
         assert_eq!(r.value.kind, SKind::Float(0.5));
         assert_eq!(items[0].get("id").unwrap().loc, Loc::new(3, 5));
+    }
+
+    #[test]
+    fn yaml_errors_leave_the_position_to_the_diagnostic() {
+        let e = parse_yaml("a: {b: 1\nc: 2\n").unwrap_err();
+        assert!(
+            e.loc.is_known() && !e.message.starts_with("error:"),
+            "{}",
+            e.message
+        );
+        assert_eq!(
+            without_position("error: line 4 column 1: duplicate key"),
+            "duplicate key"
+        );
+        assert_eq!(without_position("line one: x"), "line one: x");
     }
 
     #[test]

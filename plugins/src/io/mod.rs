@@ -89,7 +89,16 @@ pub fn parse_cloud(bytes: &[u8], name: &str) -> Result<PointCloud, IoError> {
     match sniff(bytes) {
         Format::Pcd => pcd::parse_pcd(bytes, name),
         Format::Ply => ply::parse_ply(bytes, name),
-        Format::Xyz => xyz::parse_xyz(bytes, name),
+        // Neither a header nor text columns: the reader the extension names says more
+        // (`garbage.pcd`: "not a PCD file" rather than "not a text file").
+        Format::Xyz => xyz::parse_xyz(bytes, name).or_else(|e| {
+            let ext = Path::new(name).extension().and_then(|e| e.to_str());
+            match ext.map(str::to_ascii_lowercase).as_deref() {
+                Some("pcd") => pcd::parse_pcd(bytes, name),
+                Some("ply") => ply::parse_ply(bytes, name),
+                _ => Err(e),
+            }
+        }),
     }
 }
 

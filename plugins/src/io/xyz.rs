@@ -176,9 +176,15 @@ impl Table {
                 n.len() == toks.len() && n.first().is_some_and(|f| f.eq_ignore_ascii_case("x"))
             });
         let names: Vec<String> = if !numeric {
-            toks.iter().map(|s| s.to_string()).collect()
+            toks.iter()
+                .enumerate()
+                .map(|(j, s)| column_name(s, j))
+                .collect()
         } else if let Some(n) = from_comment {
-            n
+            n.iter()
+                .enumerate()
+                .map(|(j, s)| column_name(s, j))
+                .collect()
         } else {
             default_names(toks.len())
         };
@@ -276,6 +282,27 @@ impl Table {
     }
 }
 
+/// A header's column name as one token (whitespace and the separators `,` `;` → `_`,
+/// empty → `colJ`), so that every format can write it back.
+fn column_name(raw: &str, j: usize) -> String {
+    let name: String = raw
+        .trim()
+        .chars()
+        .map(|c| {
+            if c.is_whitespace() || c == ',' || c == ';' {
+                '_'
+            } else {
+                c
+            }
+        })
+        .collect();
+    if name.is_empty() {
+        format!("col{j}")
+    } else {
+        name
+    }
+}
+
 fn default_names(n: usize) -> Vec<String> {
     (0..n)
         .map(|j| match (j, n) {
@@ -291,6 +318,17 @@ fn default_names(n: usize) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn header_names_become_tokens_that_write_back() {
+        let c = parse_xyz(b"x,y,z,my value,\n1,2,3,4,5\n", "t.csv").unwrap();
+        let names: Vec<&str> = c.extra.iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(names, ["my_value", "col4"]);
+        let c = parse_xyz(b"x,y,z,a;b\n1,2,3,4\n", "t.csv").unwrap();
+        assert_eq!(c.extra[0].name, "a_b");
+        let again = parse_xyz(encode_xyz(&c, ' ').as_bytes(), "t.xyz").unwrap();
+        assert_eq!(again.len(), 1);
+    }
 
     #[test]
     fn reads_separators_headers_and_comments() {

@@ -119,7 +119,7 @@ pub(crate) fn warn_scale(
         && !warned.swap(true, Ordering::Relaxed)
     {
         tracing::warn!(
-            "node `{node}`: half the points lie beyond {r:.0} from the origin; coordinates in              millimetres? `{what}` and every distance parameter are in metres"
+            "node `{node}`: half the points lie beyond {r:.0} from the origin; coordinates in millimetres? `{what}` and every distance parameter are in metres"
         );
         return;
     }
