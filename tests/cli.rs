@@ -8,44 +8,46 @@ use common::*;
 
 #[test]
 fn check_reports_every_mistake_with_position_node_and_field() {
-    let o = flow(&["check", "tests/graphs/mistakes.yaml"]);
+    let o = flow(&["check", "tests/bad/graphs/many-mistakes.yaml"]);
     let (_, err) = text(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    let f = "tests/graphs/mistakes.yaml";
+    let f = "tests/bad/graphs/many-mistakes.yaml";
     for expected in [
-        format!("{f}:7:21: node `a`: field `plugin`: unknown plugin `test.pas`"),
+        format!("{f}:10:21: node `a`: field `plugin`: unknown plugin `test.pas`"),
         "did you mean `test.pass`?".to_string(),
-        format!("{f}:8:43: node `b` (test.jitter): field `amount`: unknown parameter `amount`"),
+        format!("{f}:11:43: node `b` (test.jitter): field `amount`: unknown parameter `amount`"),
         "did you mean `amount_m`?".to_string(),
-        format!("{f}:8:42: node `b` (test.jitter): field `amount_m`: missing parameter `amount_m`"),
-        format!("{f}:9:53: node `c` (test.jitter): field `amount_m`: 5 is above the maximum 1 m"),
+        format!(
+            "{f}:11:42: node `b` (test.jitter): field `amount_m`: missing parameter `amount_m`"
+        ),
+        format!("{f}:12:53: node `c` (test.jitter): field `amount_m`: 5 is above the maximum 1 m"),
         "allowed: number in [0, 1] m".to_string(),
         format!(
-            "{f}:10:37: node `d` (test.split): field `in`: input `cloud` names unknown node `nowhere`"
+            "{f}:13:37: node `d` (test.split): field `in`: input `cloud` names unknown node `nowhere`"
         ),
         format!(
-            "{f}:11:36: node `e` (test.pass): field `in`: type mismatch on edge `d.objects` → `e.cloud`: the output is Objects but the input takes Cloud"
+            "{f}:14:36: node `e` (test.pass): field `in`: type mismatch on edge `d.objects` → `e.cloud`: the output is Objects but the input takes Cloud"
         ),
-        format!("{f}:12:10: node `d` (test.count): field `id`: duplicate node id `d`"),
+        format!("{f}:15:10: node `d` (test.count): field `id`: duplicate node id `d`"),
         "7 errors found".to_string(),
     ] {
         assert!(err.contains(&expected), "missing `{expected}` in:\n{err}");
     }
     // The offending line is shown with a caret under the column.
     assert!(
-        err.contains(" 9 |   - {id: c, plugin: test.jitter, params: {amount_m: 5}}"),
+        err.contains("12 |   - {id: c, plugin: test.jitter, params: {amount_m: 5}}"),
         "{err}"
     );
 }
 
 #[test]
 fn check_reports_wiring_mistakes() {
-    let o = flow(&["check", "tests/graphs/wiring-mistakes.yaml"]);
+    let o = flow(&["check", "tests/bad/graphs/wiring-mistakes.yaml"]);
     let (_, err) = text(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(
         err.contains(
-            ":7:36: node `a` (test.pass): field `in`: node `split` has no output `nothing`"
+            ":11:36: node `a` (test.pass): field `in`: node `split` has no output `nothing`"
         ),
         "{err}"
     );
@@ -53,7 +55,7 @@ fn check_reports_wiring_mistakes() {
         err.contains("its outputs are: `objects` (Objects), `rest` (Cloud)"),
         "{err}"
     );
-    assert!(err.contains(":8:5: node `join` (test.join): field `in`: required input `objects` (Objects) is not connected"), "{err}");
+    assert!(err.contains(":12:5: node `join` (test.join): field `in`: required input `objects` (Objects) is not connected"), "{err}");
     assert!(
         err.contains("the graph has a cycle through node `"),
         "{err}"

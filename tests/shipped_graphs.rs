@@ -172,52 +172,6 @@ fn sim_writes_frames_and_truth_that_read_back() {
     assert!(text(&o).1.contains("sim.binpick"));
 }
 
-/// Writes a binary `x y z` PCD of `w × h` points, all at `p`.
-fn pcd_of(path: &Path, w: usize, h: usize, p: [f32; 3]) {
-    let mut bytes = format!(
-        "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n\
-         WIDTH {w}\nHEIGHT {h}\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {}\nDATA binary\n",
-        w * h
-    )
-    .into_bytes();
-    for _ in 0..w * h {
-        for v in p {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    std::fs::write(path, bytes).unwrap();
-}
-
-#[test]
-fn binpick_gives_empty_results_on_empty_all_nan_and_one_point_frames() {
-    let d = tempfile::tempdir().unwrap();
-    let input = d.path().join("in");
-    std::fs::create_dir_all(&input).unwrap();
-    pcd_of(&input.join("a_nan.pcd"), 10, 10, [f32::NAN; 3]);
-    pcd_of(&input.join("b_empty.pcd"), 0, 1, [0.0; 3]);
-    pcd_of(&input.join("c_one.pcd"), 1, 1, [0.0, 0.0, 0.4]);
-    let out = d.path().join("out");
-    let o = flow_binpick(&[
-        "run",
-        "graphs/binpick.yaml",
-        "--input",
-        input.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text(&o).1);
-    let s = summary(&out);
-    assert_eq!(s["frames"], 3);
-    assert_eq!(s["frame_metrics"]["floor"]["found"]["max"], 0.0);
-    for name in ["a_nan", "b_empty", "c_one"] {
-        let j: serde_json::Value = serde_json::from_slice(
-            &std::fs::read(out.join(format!("{name}.objects.json"))).unwrap(),
-        )
-        .unwrap();
-        assert_eq!(j["objects"].as_array().unwrap().len(), 0, "{name}");
-    }
-}
-
 #[test]
 fn lidar_runs_on_the_simulator_with_scores_above_a_floor() {
     let d = tempfile::tempdir().unwrap();

@@ -1,15 +1,20 @@
-//! The hand-made malformed corpus (tests/data/bad, see its README.md): each file gives
-//! a clean error naming the file and the problem, through its format's reader and
-//! through `read_cloud`.
+//! The hand-made malformed corpus (`tests/bad/clouds` at the workspace root, see its
+//! README.md): each malformed file gives a clean error naming the file and the problem,
+//! through its format's reader and through `read_cloud`.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use flow_plugins::io::{self, pcd, ply, xyz};
 use std::path::Path;
 
-fn corpus() -> Vec<(String, String)> {
-    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/bad"));
-    let readme = std::fs::read_to_string(dir.join("README.md")).unwrap();
+const DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/bad/clouds");
+
+/// The rows of the README's table under `heading`: (file, third cell without backticks).
+fn table(heading: &str) -> Vec<(String, String)> {
+    let readme = std::fs::read_to_string(Path::new(DIR).join("README.md")).unwrap();
     readme
+        .split("\n## ")
+        .find(|s| s.starts_with(heading))
+        .unwrap_or_else(|| panic!("README.md has no `## {heading}`"))
         .lines()
         .filter(|l| l.starts_with("| ") && !l.starts_with("| file"))
         .filter_map(|l| {
@@ -24,15 +29,15 @@ fn corpus() -> Vec<(String, String)> {
 
 #[test]
 fn every_malformed_file_gives_a_clean_named_error() {
-    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/bad"));
-    let table = corpus();
+    let dir = Path::new(DIR);
+    let malformed = table("Malformed files");
+    let documented = malformed.len() + table("Degenerate clouds").len();
     let on_disk = std::fs::read_dir(dir).unwrap().count() - 1; // minus README.md
     assert_eq!(
-        table.len(),
-        on_disk,
+        documented, on_disk,
         "every file in the corpus is documented"
     );
-    for (file, want) in table {
+    for (file, want) in malformed {
         let path = dir.join(&file);
         let result = match path.extension().and_then(|e| e.to_str()) {
             Some("pcd") => pcd::read_pcd(&path),
@@ -60,7 +65,7 @@ fn every_malformed_file_gives_a_clean_named_error() {
 
 #[test]
 fn errors_give_the_line_or_byte() {
-    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/bad"));
+    let dir = Path::new(DIR);
     let e = pcd::read_pcd(&dir.join("non_numeric_ascii.pcd"))
         .unwrap_err()
         .to_string();

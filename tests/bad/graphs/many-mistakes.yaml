@@ -1,4 +1,7 @@
-# Five mistakes, one of each class the checker must report.
+# Seven mistakes in one file: the checker reports every one, in file order.
+# errors: 7
+# expect: {file}:10:21: node `a`: field `plugin`: unknown plugin `test.pas`
+# expect: 7 errors found
 flow: 1
 name: broken
 seed: 1

@@ -1,4 +1,8 @@
-# Wiring mistakes: an unknown port, a cycle, an input left unconnected.
+# Wiring mistakes in one file: an unknown port, an input left unconnected, a cycle.
+# errors: 3
+# expect: {file}:11:36: node `a` (test.pass): field `in`: node `split` has no output `nothing`
+# expect: {file}:12:5: node `join` (test.join): field `in`: required input `objects` (Objects) is not connected
+# expect: field `in`: the graph has a cycle through node `
 flow: 1
 name: wiring
 source: {plugin: test.frames}
