@@ -1,5 +1,6 @@
-//! Reliability end to end: identical results for any thread count and run, nothing half
-//! written when a run is killed, `--resume` finishing the rest, flat memory on long runs.
+//! Reliability end to end: identical results for any thread count and run (every shipped
+//! graph), nothing half written when a run is killed, `--resume` finishing the rest, flat
+//! memory on long runs.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 mod common;
@@ -10,6 +11,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{flow, summary, text};
+use serde_json::Value as Json;
 
 /// Every file under `dir` (relative path → bytes), `summary.json` left out; files that
 /// vanish while listed (a running writer's temp files) are left out too.
@@ -62,35 +64,6 @@ fn binpick(
     ];
     args.extend_from_slice(extra);
     flow(&args)
-}
-
-#[test]
-fn results_are_byte_identical_for_any_thread_count_and_run() {
-    let dir = tempfile::tempdir().unwrap();
-    let models = dir.path().join("models");
-    let mut runs = Vec::new();
-    for (k, threads) in ["1", "2", "2"].iter().enumerate() {
-        let out = dir.path().join(format!("run{k}"));
-        let o = binpick(&out, &models, threads, 4, &[]);
-        assert!(o.status.success(), "{}", text(&o).1);
-        runs.push((files(&out), summary(&out)));
-    }
-    assert!(
-        runs[0].0.len() >= 8,
-        "4 frames × 2 files: {:?}",
-        runs[0].0.keys()
-    );
-    for (files, s) in &runs[1..] {
-        assert_eq!(
-            files.keys().collect::<Vec<_>>(),
-            runs[0].0.keys().collect::<Vec<_>>()
-        );
-        for (name, bytes) in files {
-            assert!(bytes == &runs[0].0[name], "{name} differs");
-        }
-        assert_eq!(s["metrics"], runs[0].1["metrics"]);
-        assert_eq!(s["frame_metrics"], runs[0].1["frame_metrics"]);
-    }
 }
 
 #[test]
@@ -246,35 +219,297 @@ fn memory_stays_flat_over_two_thousand_frames() {
     );
 }
 
-#[test]
-fn lidar_results_are_byte_identical_for_any_thread_count() {
+/// `summary` without what measures time or the machine (seconds, timings, memory, the
+/// thread count), which may differ between identical runs.
+fn untimed(mut summary: Json) -> Json {
+    fn strip(v: &mut Json) {
+        match v {
+            Json::Object(m) => {
+                for k in [
+                    "seconds",
+                    "train_s",
+                    "inference_ms_per_object",
+                    "fit_ms",
+                    "timings",
+                    "memory",
+                    "threads",
+                ] {
+                    m.remove(k);
+                }
+                m.values_mut().for_each(strip);
+            }
+            Json::Array(a) => a.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    strip(&mut summary);
+    summary
+}
+
+/// Every `summary.json` under `dir` (relative path → its [`untimed`] content).
+fn summaries(dir: &Path) -> BTreeMap<String, Json> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.file_name().is_some_and(|n| n == "summary.json") {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                out.insert(rel, untimed(summary(p.parent().unwrap())));
+            }
+        }
+    }
+    out
+}
+
+/// Runs `flow COMMAND GRAPH ARGS --threads T --out DIR` with 1, 2 and again 2 threads
+/// (`RAYON_NUM_THREADS` too, which candle's matrix products follow) and asserts that every file written (results, models) is byte-identical and every
+/// `summary.json` equal but for timings. `run` and `sweep` train into one models folder
+/// per thread count, so the 1-thread and 2-thread models are compared too and the third
+/// run loads what the second trained; `compare` trains into its results folder, in every
+/// run. Returns the number of files compared.
+fn same_for_any_thread_count_and_run(command: &str, graph: &str, args: &[&str]) -> usize {
     let dir = tempfile::tempdir().unwrap();
-    let models = dir.path().join("models");
     let mut runs = Vec::new();
-    for threads in ["1", "2"] {
-        let out = dir.path().join(format!("t{threads}"));
-        let o = flow(&[
-            "run",
-            "graphs/lidar.yaml",
+    for (k, threads) in ["1", "2", "2"].iter().enumerate() {
+        let out = dir.path().join(format!("run{k}"));
+        let models = dir.path().join(format!("models{threads}"));
+        let mut all = vec![command, graph, "--threads", threads];
+        all.extend(["--out", out.to_str().unwrap()]);
+        if command != "compare" {
+            all.extend(["--models", models.to_str().unwrap()]);
+        }
+        all.extend_from_slice(args);
+        let t = Instant::now();
+        // candle sizes its matrix products by RAYON_NUM_THREADS, not by `--threads`.
+        let o = Command::new(env!("CARGO_BIN_EXE_flow"))
+            .args(&all)
+            .env("RAYON_NUM_THREADS", threads)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{graph}, {threads} threads: {}",
+            text(&o).1
+        );
+        eprintln!(
+            "{graph}: {threads} threads in {:.1} s",
+            t.elapsed().as_secs_f64()
+        );
+        runs.push((files(&out), summaries(&out)));
+    }
+    let (models1, models2) = (
+        files(&dir.path().join("models1")),
+        files(&dir.path().join("models2")),
+    );
+    assert_eq!(
+        models1.keys().collect::<Vec<_>>(),
+        models2.keys().collect::<Vec<_>>(),
+        "{graph}: models"
+    );
+    for (name, bytes) in &models2 {
+        assert!(
+            bytes == &models1[name],
+            "{graph}: model {name} differs between 1 and 2 threads"
+        );
+    }
+    let (files0, summaries0) = &runs[0];
+    assert!(!summaries0.is_empty(), "{graph}: no summary.json");
+    for (k, (files, summaries)) in runs.iter().enumerate().skip(1) {
+        assert_eq!(
+            files.keys().collect::<Vec<_>>(),
+            files0.keys().collect::<Vec<_>>(),
+            "{graph}: run {k} wrote other files"
+        );
+        for (name, bytes) in files {
+            assert!(bytes == &files0[name], "{graph}: {name} differs in run {k}");
+        }
+        assert_eq!(
+            summaries.keys().collect::<Vec<_>>(),
+            summaries0.keys().collect::<Vec<_>>()
+        );
+        for (name, s) in summaries {
+            assert!(
+                s == &summaries0[name],
+                "{graph}: {name} differs in run {k}:\n{s}\nvs\n{}",
+                summaries0[name]
+            );
+        }
+    }
+    let n = files0.len() + models1.len();
+    eprintln!(
+        "{graph}: {n} files and {} summaries compared",
+        summaries0.len()
+    );
+    n
+}
+
+/// A shipped graph's text with `(from, to)` replacements, in `dir` (for settings a
+/// `--set` cannot reach, such as one variant's parameters).
+fn shrunk(graph: &str, dir: &Path, edits: &[(&str, &str)]) -> String {
+    let mut text = std::fs::read_to_string(graph).unwrap();
+    for (from, to) in edits {
+        assert!(text.contains(from), "{graph} has no `{from}`");
+        text = text.replace(from, to);
+    }
+    let path = dir.join(Path::new(graph).file_name().unwrap());
+    std::fs::write(&path, text).unwrap();
+    path.display().to_string()
+}
+
+#[test]
+fn binpick_results_are_byte_identical_for_any_thread_count_and_run() {
+    let n = same_for_any_thread_count_and_run(
+        "run",
+        "graphs/binpick.yaml",
+        &[
+            "--set",
+            "source.scenes=4",
+            "--set",
+            "train.scenes=12",
+            "--set",
+            "out.timings=false",
+        ],
+    );
+    assert!(n >= 9, "4 frames × 2 files and the model: {n}");
+}
+
+#[test]
+fn binpick_pointnet_results_are_byte_identical_for_any_thread_count_and_run() {
+    // The graph's own network (width 0.5, 0.74 M parameters), one epoch on 6 scenes.
+    let n = same_for_any_thread_count_and_run(
+        "run",
+        "graphs/binpick-pointnet.yaml",
+        &[
+            "--set",
+            "source.scenes=2",
+            "--set",
+            "train.scenes=6",
+            "--set",
+            "classify.epochs=1",
+            "--set",
+            "out.timings=false",
+        ],
+    );
+    assert!(n >= 5, "2 frames × 2 files and the model: {n}");
+}
+
+#[test]
+fn lidar_results_are_byte_identical_for_any_thread_count_and_run() {
+    let n = same_for_any_thread_count_and_run(
+        "run",
+        "graphs/lidar.yaml",
+        &[
             "--set",
             "source.frames=6",
             "--set",
             "train.frames=20",
             "--set",
             "out.timings=false",
-            "--threads",
-            threads,
-            "--models",
-            models.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
-        assert!(o.status.success(), "{}", text(&o).1);
-        runs.push((files(&out), summary(&out)));
-    }
-    assert_eq!(runs[0].0.len(), 12, "6 frames × 2 files");
-    for (name, bytes) in &runs[1].0 {
-        assert!(bytes == &runs[0].0[name], "{name} differs");
-    }
-    assert_eq!(runs[1].1["metrics"], runs[0].1["metrics"]);
+        ],
+    );
+    assert!(n >= 13, "6 frames × 2 files and the model: {n}");
+}
+
+#[test]
+fn tof_results_are_byte_identical_for_any_thread_count_and_run() {
+    let n = same_for_any_thread_count_and_run(
+        "run",
+        "graphs/tof.yaml",
+        &[
+            "--set",
+            "source.frames=4",
+            "--set",
+            "train.frames=10",
+            "--set",
+            "out.timings=false",
+        ],
+    );
+    assert!(n >= 9, "4 frames × 2 files and the model: {n}");
+}
+
+#[test]
+fn primitives_results_are_byte_identical_for_any_thread_count_and_run() {
+    let n = same_for_any_thread_count_and_run(
+        "run",
+        "graphs/primitives.yaml",
+        &[
+            "--set",
+            "source.frames=20",
+            "--set",
+            "train.frames=60",
+            "--set",
+            "out.timings=false",
+        ],
+    );
+    assert!(n >= 21, "20 frames and the model: {n}");
+}
+
+#[test]
+fn binpick_clustering_sweep_is_byte_identical_for_any_thread_count_and_run() {
+    // The sweep writes no per-frame files: its three points' summaries are compared.
+    same_for_any_thread_count_and_run(
+        "sweep",
+        "graphs/binpick-clustering.yaml",
+        &["--set", "source.scenes=3"],
+    );
+}
+
+#[test]
+fn compare_binpick_is_byte_identical_for_any_thread_count_and_run() {
+    let d = tempfile::tempdir().unwrap();
+    let graph = shrunk(
+        "graphs/compare-binpick.yaml",
+        d.path(),
+        &[
+            ("n_trees: 100}}\n  ", "n_trees: 20}}\n  "),
+            ("width: 0.5, epochs: 40}}", "width: 0.1, epochs: 1}}"),
+        ],
+    );
+    let n = same_for_any_thread_count_and_run(
+        "compare",
+        &graph,
+        &[
+            "--trials",
+            "1",
+            "--set",
+            "source.scenes=2",
+            "--set",
+            "train.scenes=6",
+            "--set",
+            "out.timings=false",
+        ],
+    );
+    assert!(
+        n >= 10,
+        "2 variants × (2 frames × 2 files and a model): {n}"
+    );
+}
+
+#[test]
+fn compare_primitives_is_byte_identical_for_any_thread_count_and_run() {
+    let d = tempfile::tempdir().unwrap();
+    let graph = shrunk(
+        "graphs/compare-primitives.yaml",
+        d.path(),
+        &[("width: 0.25, epochs: 20}}", "width: 0.25, epochs: 1}}")],
+    );
+    let n = same_for_any_thread_count_and_run(
+        "compare",
+        &graph,
+        &[
+            "--trials",
+            "1",
+            "--set",
+            "source.frames=10",
+            "--set",
+            "train.frames=60",
+            "--set",
+            "out.timings=false",
+        ],
+    );
+    assert!(n >= 33, "3 variants × (10 frames and a model): {n}");
 }
