@@ -139,8 +139,16 @@ fn the_seeds_are_valid_graphs() {
     }
 }
 
+/// Cases per run: `PROPTEST_CASES` for a longer run, else `default`.
+fn cases(default: u32) -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 2000, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(5_000), failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn mutated_graphs_give_a_report_or_a_graph(seed in 0usize..3, ops in prop::collection::vec(op(), 1..6)) {
