@@ -261,7 +261,9 @@ pub fn parse_yaml(text: &str) -> Result<SValue, SyntaxError> {
                 .location()
                 .map(|l| Loc::new(l.line() as u32, l.column() as u32))
                 .unwrap_or_default();
-            let message = first_line(&e.to_string());
+            let message = without_position(&first_line(&e.to_string()))
+                .trim_end_matches(", set DuplicateKeyPolicy in Options if acceptable")
+                .to_string();
             Err(SyntaxError { loc, message })
         }
     }
@@ -281,6 +283,22 @@ pub fn parse_ron(text: &str) -> Result<SValue, SyntaxError> {
     let starts = line_starts(text);
     locate(text, &starts, &mut v, skip_trivia(text, 0));
     Ok(v)
+}
+
+/// The YAML parser's message without its `error: line L column C: ` prefix (the
+/// diagnostic gives the position).
+fn without_position(s: &str) -> &str {
+    let t = s.strip_prefix("error: ").unwrap_or(s);
+    match t.strip_prefix("line ").and_then(|r| r.split_once(": ")) {
+        Some((pos, msg))
+            if pos.split_once(" column ").is_some_and(|(l, c)| {
+                l.bytes().all(|b| b.is_ascii_digit()) && c.bytes().all(|b| b.is_ascii_digit())
+            }) =>
+        {
+            msg
+        }
+        _ => t,
+    }
 }
 
 fn first_line(s: &str) -> String {
@@ -307,29 +325,26 @@ fn skip_trivia(text: &str, mut i: usize) -> usize {
         while i < b.len() && b[i].is_ascii_whitespace() {
             i += 1;
         }
-        if text[i..].starts_with("//") {
-            i = text[i..].find('\n').map_or(b.len(), |n| i + n);
-        } else if text[i..].starts_with("/*") {
-            i = text[i + 2..].find("*/").map_or(b.len(), |n| i + n + 4);
-        } else {
-            return i;
+        match skip_comment(text, i) {
+            Some(k) => i = k,
+            None => return i.min(b.len()),
         }
     }
 }
 
-/// The offset just past the RON value that starts at `i` (brackets and strings balanced).
+/// The offset just past the RON value that starts at `i` (brackets and strings balanced,
+/// comments skipped); never past the end of `text`.
 fn skip_value(text: &str, i: usize) -> usize {
     let b = text.as_bytes();
     let mut depth = 0usize;
     let mut j = i;
     while j < b.len() {
+        if let Some(k) = skip_comment(text, j) {
+            j = k;
+            continue;
+        }
         match b[j] {
-            b'"' => {
-                j += 1;
-                while j < b.len() && b[j] != b'"' {
-                    j += if b[j] == b'\\' { 2 } else { 1 };
-                }
-            }
+            b'"' => j = skip_string(b, j),
             b'(' | b'[' | b'{' => depth += 1,
             b')' | b']' | b'}' => {
                 if depth == 0 {
@@ -345,7 +360,29 @@ fn skip_value(text: &str, i: usize) -> usize {
         }
         j += 1;
     }
-    j
+    b.len()
+}
+
+/// The offset just past a `//` or `/* */` comment starting at `j`, if one does.
+fn skip_comment(text: &str, j: usize) -> Option<usize> {
+    let rest = text.get(j..)?;
+    if rest.starts_with("//") {
+        Some(rest.find('\n').map_or(text.len(), |n| j + n))
+    } else if rest.starts_with("/*") {
+        Some(rest[2..].find("*/").map_or(text.len(), |n| j + n + 4))
+    } else {
+        None
+    }
+}
+
+/// The offset of the closing quote of the string whose opening quote is at `j` (the end
+/// of the text if it is never closed).
+fn skip_string(b: &[u8], mut j: usize) -> usize {
+    j += 1;
+    while j < b.len() && b[j] != b'"' {
+        j += if b[j] == b'\\' { 2 } else { 1 };
+    }
+    j.min(b.len())
 }
 
 /// Sets the location of `v` (which starts at `at`) and of everything inside it.
@@ -355,19 +392,22 @@ fn locate(text: &str, starts: &[usize], v: &mut SValue, at: usize) {
     match &mut v.kind {
         SKind::Seq(items) => {
             // Skip `[` (or a RON tuple's `(`), then each item and its comma.
-            let mut i = text[at..end].find(['[', '(']).map_or(at, |n| at + n + 1);
+            let mut i = text
+                .get(at..end)
+                .and_then(|r| r.find(['[', '(']))
+                .map_or(at, |n| at + n + 1);
             for item in items {
                 i = skip_trivia(text, i);
                 locate(text, starts, item, i);
                 i = skip_value(text, i);
                 i = skip_trivia(text, i);
-                if text[i..].starts_with(',') {
+                if text.get(i..).is_some_and(|r| r.starts_with(',')) {
                     i += 1;
                 }
             }
         }
         SKind::Map(entries) => {
-            let region = &text[at..end];
+            let region = text.get(at..end).unwrap_or_default();
             for e in entries {
                 if let Some(k) = find_key(region, &e.key) {
                     e.loc = loc_of(text, starts, at + k);
@@ -389,15 +429,16 @@ fn find_key(region: &str, key: &str) -> Option<usize> {
     let mut depth = 0usize;
     let mut j = 0;
     while j < b.len() {
+        if let Some(k) = skip_comment(region, j) {
+            j = k;
+            continue;
+        }
         match b[j] {
             b'(' | b'[' | b'{' => depth += 1,
             b')' | b']' | b'}' => depth = depth.saturating_sub(1),
             b'"' => {
                 let start = j;
-                j += 1;
-                while j < b.len() && b[j] != b'"' {
-                    j += if b[j] == b'\\' { 2 } else { 1 };
-                }
+                j = skip_string(b, j);
                 if depth == 1
                     && region.get(start + 1..j) == Some(key)
                     && followed_by_colon(region, j + 1)
@@ -447,6 +488,21 @@ mod tests {
     }
 
     #[test]
+    fn yaml_errors_leave_the_position_to_the_diagnostic() {
+        let e = parse_yaml("a: {b: 1\nc: 2\n").unwrap_err();
+        assert!(
+            e.loc.is_known() && !e.message.starts_with("error:"),
+            "{}",
+            e.message
+        );
+        assert_eq!(
+            without_position("error: line 4 column 1: duplicate key"),
+            "duplicate key"
+        );
+        assert_eq!(without_position("line one: x"), "line one: x");
+    }
+
+    #[test]
     fn yaml_11_booleans_stay_strings() {
         let v = parse_yaml("{id: y, in: n, on: yes, flag: true}").unwrap();
         assert_eq!(v.get("id").unwrap().value.kind, SKind::Str("y".into()));
@@ -478,5 +534,21 @@ mod tests {
     fn ron_syntax_error_has_position() {
         let e = parse_ron("(name: \"g\",\n nodes: [ (id: ) ])").unwrap_err();
         assert_eq!(e.loc.line, 2);
+    }
+
+    #[test]
+    fn ron_comments_with_brackets_and_open_strings_are_scanned_past() {
+        // Found by the graph mutation test: a `{` and a `"` inside a line comment made the
+        // scanner run past the end of the text.
+        let text = "(\n//{ The engi   engine-ron\",\n    seed: 7,\n    nodes: [\n        (id: \"a\", plugin: \"test.count\"),\n    ],\n)";
+        let v = parse_ron(text).unwrap();
+        let seed = v.get("seed").unwrap();
+        assert_eq!((seed.loc.line, seed.value.loc.line), (3, 3));
+        let nodes = v.get("nodes").unwrap();
+        assert_eq!(nodes.loc.line, 4);
+        // A backslash as the last character of an unterminated string.
+        assert!(parse_ron("(a: \"x\\").is_err());
+        assert_eq!(skip_value("\"ab\\", 0), 4);
+        assert_eq!(skip_value("(/* ) */ 1), 2", 0), 11);
     }
 }
