@@ -195,6 +195,96 @@ fn memory_stays_flat_over_two_thousand_frames() {
     );
 }
 
+/// One simulated bin scene's valid points, repeated with a 0.5 mm jitter (deterministic)
+/// until the cloud holds about a million points, written to `dir/big.pcd`; one of its
+/// points to `one/one.pcd`. Returns the big cloud's `x y z` size in MiB.
+fn million_point_frame(dir: &Path) -> f64 {
+    use flow_plugins::io::{PcdData, pcd};
+    let sim = dir.join("sim");
+    let o = flow(
+        &["sim", "binpick", "--frames", "1", "--seed", "3", "--out"]
+            .into_iter()
+            .chain([sim.to_str().unwrap()])
+            .collect::<Vec<_>>(),
+    );
+    assert!(o.status.success(), "{}", text(&o).1);
+    let scene = std::fs::read_dir(sim.join("piled"))
+        .or_else(|_| std::fs::read_dir(sim.join("separated")))
+        .or_else(|_| std::fs::read_dir(sim.join("arbitrary")))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.to_str().unwrap().ends_with("0.pcd"))
+        .unwrap();
+    let valid: Vec<[f32; 3]> = pcd::read_pcd(&scene)
+        .unwrap()
+        .points
+        .into_iter()
+        .filter(|p| p.iter().all(|c| c.is_finite()))
+        .collect();
+    let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+    let mut jitter = || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1);
+        ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1e-3
+    };
+    let mut points = Vec::with_capacity(1_000_000 + valid.len());
+    while points.len() < 1_000_000 {
+        points.extend(valid.iter().map(|p| p.map(|c| c + jitter())));
+    }
+    let n = points.len();
+    for (name, cloud) in [
+        ("big", flow_core::cloud::PointCloud::from_points(points)),
+        (
+            "one",
+            flow_core::cloud::PointCloud::from_points(valid[..1].to_vec()),
+        ),
+    ] {
+        std::fs::create_dir_all(dir.join(name)).unwrap();
+        pcd::write_pcd(
+            &dir.join(name).join(format!("{name}.pcd")),
+            &cloud,
+            PcdData::Binary,
+        )
+        .unwrap();
+    }
+    (n * 12) as f64 / (1 << 20) as f64
+}
+
+#[test]
+fn a_million_point_frame_costs_under_four_times_its_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let input_mib = million_point_frame(dir.path());
+    // Peak resident memory of the whole process, with the same model loaded: the one-point
+    // frame's run is the baseline, the difference is what the big frame cost.
+    let peak = |name: &str| {
+        let out = dir.path().join(format!("out-{name}"));
+        let o = common::flow_binpick(&[
+            "run",
+            "graphs/binpick.yaml",
+            "--input",
+            dir.path().join(name).to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--threads",
+            "2",
+        ]);
+        assert!(o.status.success(), "{}", text(&o).1);
+        let s = summary(&out);
+        assert_eq!(s["frames"], 1);
+        s["memory"]["peak_rss_mib"]
+            .as_f64()
+            .expect("memory measured (Linux)")
+    };
+    let one = peak("one");
+    let big = peak("big");
+    let ratio = (big - one) / input_mib;
+    println!(
+        "input {input_mib:.1} MiB; peak {big:.1} MiB against {one:.1} MiB for one point: {ratio:.2}×"
+    );
+    assert!(ratio < 4.0, "the frame cost {ratio:.2}× its size");
+}
+
 /// `summary` without what measures time or the machine (seconds, timings, memory, the
 /// thread count), which may differ between identical runs.
 fn untimed(mut summary: Json) -> Json {

@@ -90,24 +90,29 @@ impl ColumnData {
 
     /// Keeps the scalars of the points in `indices` (each point holds `count` scalars).
     pub fn select(&self, indices: &[usize], count: usize) -> ColumnData {
-        fn pick<T: Copy>(v: &[T], indices: &[usize], count: usize) -> Vec<T> {
-            let mut out = Vec::with_capacity(indices.len() * count);
-            for &i in indices {
-                out.extend_from_slice(&v[i * count..(i + 1) * count]);
+        self.gather(indices.iter().copied(), indices.len(), count)
+    }
+
+    /// Keeps the scalars of the `len` points `at` yields.
+    fn gather(&self, at: impl Iterator<Item = usize>, len: usize, count: usize) -> ColumnData {
+        fn pick<T: Copy>(v: &[T], at: impl Iterator<Item = usize>, n: usize, c: usize) -> Vec<T> {
+            let mut out = Vec::with_capacity(n * c);
+            for i in at {
+                out.extend_from_slice(&v[i * c..(i + 1) * c]);
             }
             out
         }
         match self {
-            ColumnData::I8(v) => ColumnData::I8(pick(v, indices, count)),
-            ColumnData::U8(v) => ColumnData::U8(pick(v, indices, count)),
-            ColumnData::I16(v) => ColumnData::I16(pick(v, indices, count)),
-            ColumnData::U16(v) => ColumnData::U16(pick(v, indices, count)),
-            ColumnData::I32(v) => ColumnData::I32(pick(v, indices, count)),
-            ColumnData::U32(v) => ColumnData::U32(pick(v, indices, count)),
-            ColumnData::I64(v) => ColumnData::I64(pick(v, indices, count)),
-            ColumnData::U64(v) => ColumnData::U64(pick(v, indices, count)),
-            ColumnData::F32(v) => ColumnData::F32(pick(v, indices, count)),
-            ColumnData::F64(v) => ColumnData::F64(pick(v, indices, count)),
+            ColumnData::I8(v) => ColumnData::I8(pick(v, at, len, count)),
+            ColumnData::U8(v) => ColumnData::U8(pick(v, at, len, count)),
+            ColumnData::I16(v) => ColumnData::I16(pick(v, at, len, count)),
+            ColumnData::U16(v) => ColumnData::U16(pick(v, at, len, count)),
+            ColumnData::I32(v) => ColumnData::I32(pick(v, at, len, count)),
+            ColumnData::U32(v) => ColumnData::U32(pick(v, at, len, count)),
+            ColumnData::I64(v) => ColumnData::I64(pick(v, at, len, count)),
+            ColumnData::U64(v) => ColumnData::U64(pick(v, at, len, count)),
+            ColumnData::F32(v) => ColumnData::F32(pick(v, at, len, count)),
+            ColumnData::F64(v) => ColumnData::F64(pick(v, at, len, count)),
         }
     }
 }
@@ -187,19 +192,48 @@ impl PointCloud {
             .collect()
     }
 
+    /// Whether each point's three coordinates are finite.
+    pub fn valid_mask(&self) -> Vec<bool> {
+        self.points.iter().map(is_finite).collect()
+    }
+
     /// A new unorganized cloud of the points at `indices`, with every attribute.
     pub fn select(&self, indices: &[usize]) -> PointCloud {
-        fn pick<T: Copy>(v: &Option<Vec<T>>, indices: &[usize]) -> Option<Vec<T>> {
-            v.as_ref().map(|v| indices.iter().map(|&i| v[i]).collect())
+        self.gather(|| indices.iter().copied(), indices.len())
+    }
+
+    /// A new unorganized cloud of the points whose flag in `keep` is set (flags past the
+    /// last point ignored), with every attribute. The flags cost a byte per point where
+    /// [`select`](Self::select)'s indices cost eight: the way to filter a large cloud.
+    pub fn select_mask(&self, keep: &[bool]) -> PointCloud {
+        let keep = &keep[..keep.len().min(self.points.len())];
+        let at = || keep.iter().enumerate().filter_map(|(i, &k)| k.then_some(i));
+        self.gather(at, keep.iter().filter(|&&k| k).count())
+    }
+
+    /// The cloud of the `len` points each call of `at` yields.
+    fn gather<I: Iterator<Item = usize>>(&self, at: impl Fn() -> I, len: usize) -> PointCloud {
+        fn pick<T: Copy, I: Iterator<Item = usize>>(
+            v: &Option<Vec<T>>,
+            at: I,
+            len: usize,
+        ) -> Option<Vec<T>> {
+            v.as_ref().map(|v| {
+                let mut out = Vec::with_capacity(len);
+                out.extend(at.map(|i| v[i]));
+                out
+            })
         }
+        let mut points = Vec::with_capacity(len);
+        points.extend(at().map(|i| self.points[i]));
         PointCloud {
-            points: indices.iter().map(|&i| self.points[i]).collect(),
-            normals: pick(&self.normals, indices),
-            curvature: pick(&self.curvature, indices),
-            intensity: pick(&self.intensity, indices),
-            rgb: pick(&self.rgb, indices),
-            labels: pick(&self.labels, indices),
-            width: indices.len(),
+            points,
+            normals: pick(&self.normals, at(), len),
+            curvature: pick(&self.curvature, at(), len),
+            intensity: pick(&self.intensity, at(), len),
+            rgb: pick(&self.rgb, at(), len),
+            labels: pick(&self.labels, at(), len),
+            width: len,
             height: 1,
             viewpoint: self.viewpoint,
             extra: self
@@ -208,7 +242,7 @@ impl PointCloud {
                 .map(|c| Column {
                     name: c.name.clone(),
                     count: c.count,
-                    data: c.data.select(indices, c.count),
+                    data: c.data.gather(at(), len, c.count),
                 })
                 .collect(),
         }
@@ -291,6 +325,29 @@ mod tests {
         assert_eq!(s.labels, Some(vec![9, 7]));
         assert_eq!(s.extra[0].data, ColumnData::U16(vec![5, 6, 1, 2]));
         assert!(s.check_consistent().is_ok());
+    }
+
+    #[test]
+    fn select_mask_keeps_what_select_keeps() {
+        let mut c =
+            PointCloud::from_points(vec![[0.0; 3], [f32::NAN, 1.0, 1.0], [2.0; 3], [3.0; 3]]);
+        c.intensity = Some(vec![0.5, 1.5, 2.5, 3.5]);
+        c.extra.push(Column {
+            name: "ring".into(),
+            count: 2,
+            data: ColumnData::U16(vec![1, 2, 3, 4, 5, 6, 7, 8]),
+        });
+        assert_eq!(c.valid_mask(), vec![true, false, true, true]);
+        let m = c.select_mask(&[true, false, false, true]);
+        assert_eq!(m, c.select(&[0, 3]));
+        assert_eq!(m.extra[0].data, ColumnData::U16(vec![1, 2, 7, 8]));
+        assert!(m.check_consistent().is_ok());
+        // Flags past the last point are ignored; missing ones count as unset.
+        assert_eq!(
+            c.select_mask(&[false, false, true, false, true]),
+            c.select(&[2])
+        );
+        assert_eq!(c.select_mask(&[true]), c.select(&[0]));
     }
 
     #[test]

@@ -542,6 +542,31 @@ struct Runner<'a> {
     source: Box<dyn FrameSource>,
     source_id: &'static str,
     nodes: Vec<Exec>,
+    /// Per node, the value slots to drop once it has run (see [`release_plan`]).
+    release: Vec<Vec<usize>>,
+}
+
+/// Per node, the value slots that no later node reads: a frame drops them as soon as
+/// that node has run, so it holds only the values still to be read and a filter chain
+/// costs two clouds at a time, not one per stage. The source's slot stays (every node
+/// sees the source cloud, the evaluators match truth through it), and so do tapped ones.
+fn release_plan(graph: &CheckedGraph, taps: &[Tap]) -> Vec<Vec<usize>> {
+    let mut last = vec![None; graph.slots];
+    for (k, n) in graph.nodes.iter().enumerate() {
+        let read = n.inputs.iter().filter_map(|(_, s)| *s);
+        for s in read.chain(n.outputs.iter().map(|o| o.2)) {
+            last[s] = Some(k);
+        }
+    }
+    let mut plan = vec![Vec::new(); graph.nodes.len()];
+    for (s, k) in last.into_iter().enumerate().skip(1) {
+        if let Some(k) = k
+            && !taps.iter().any(|t| t.slot == s)
+        {
+            plan[k].push(s);
+        }
+    }
+    plan
 }
 
 fn frame_label(info: &FrameInfo) -> String {
@@ -607,6 +632,7 @@ impl<'a> Runner<'a> {
                 source,
                 source_id,
                 nodes,
+                release: release_plan(graph, &opts.taps),
             }),
             _ => Err(RunError::Setup(report)),
         }
@@ -704,6 +730,9 @@ impl<'a> Runner<'a> {
                             });
                         }
                         Some(Err(e)) => return Err(RunError::Failed(e)),
+                    }
+                    for &s in &self.release[k] {
+                        st.slots[s] = None;
                     }
                 }
             }
@@ -979,7 +1008,43 @@ impl<'a> Runner<'a> {
 
 #[cfg(test)]
 mod tests {
-    use super::TimingStats;
+    use super::{Tap, TimingStats, release_plan};
+    use crate::plugin::Mode;
+    use crate::registry::Registry;
+    use std::sync::Arc;
+
+    #[test]
+    fn values_are_released_after_their_last_reader() {
+        let text = "flow: 1\nname: wired\nseed: 3\nsource: {plugin: test.frames}\nnodes:\n  - {id: j, plugin: test.jitter, params: {amount_m: 0.01}}\n  - {id: s, plugin: test.split, in: j, params: {chunk: 5}}\n  - {id: k, plugin: test.join, in: {cloud: j.cloud, objects: s.objects}}\n  - {id: c, plugin: test.count, in: s.rest}\n";
+        let mut registry = Registry::new();
+        crate::testkit::register(&mut registry);
+        let spec = crate::spec::parse(std::path::Path::new("g.yaml"), text).unwrap();
+        let g = crate::check::check(spec, &registry, Mode::Run).unwrap();
+        let slot = |r: &str| g.slot_of(r).unwrap();
+        let sorted = |mut v: Vec<usize>| {
+            v.sort_unstable();
+            v
+        };
+        let plan = release_plan(&g, &[]);
+        let after = |id: &str| plan[g.nodes.iter().position(|n| n.id == id).unwrap()].clone();
+        assert_eq!(
+            after("j"),
+            Vec::<usize>::new(),
+            "j's cloud is read by s and k"
+        );
+        assert_eq!(after("s"), Vec::<usize>::new());
+        let read_by_k = [slot("j.cloud"), slot("s.objects"), slot("k.metrics")];
+        assert_eq!(after("k"), sorted(read_by_k.to_vec()));
+        assert_eq!(after("c"), sorted(vec![slot("s.rest"), slot("c.metrics")]));
+        assert!(plan.iter().flatten().all(|&s| s != 0), "the source stays");
+        let tap = Tap {
+            label: "s.rest".into(),
+            slot: slot("s.rest"),
+            sink: Arc::new(|_, _, _| Ok(())),
+        };
+        let c = g.nodes.iter().position(|n| n.id == "c").unwrap();
+        assert_eq!(release_plan(&g, &[tap])[c], vec![slot("c.metrics")]);
+    }
 
     #[test]
     fn timing_percentiles_use_nearest_rank() {

@@ -368,10 +368,9 @@ fn skip_comment(text: &str, j: usize) -> Option<usize> {
     let rest = text.get(j..)?;
     if rest.starts_with("//") {
         Some(rest.find('\n').map_or(text.len(), |n| j + n))
-    } else if rest.starts_with("/*") {
-        Some(rest[2..].find("*/").map_or(text.len(), |n| j + n + 4))
     } else {
-        None
+        let body = rest.strip_prefix("/*")?;
+        Some(body.find("*/").map_or(text.len(), |n| j + n + 4))
     }
 }
 

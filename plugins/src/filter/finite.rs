@@ -60,7 +60,7 @@ impl Node for FiniteNode {
 
 /// The finite points of `cloud`, unorganized, with all their attributes.
 pub fn keep_finite(cloud: &PointCloud) -> PointCloud {
-    cloud.select(&cloud.valid_indices())
+    cloud.select_mask(&cloud.valid_mask())
 }
 
 #[cfg(test)]

@@ -76,13 +76,12 @@ pub fn crop(cloud: &PointCloud, ranges: [Option<[f64; 2]>; 3], negative: bool) -
     let ranges = ranges.map(|r| r.map(|[lo, hi]| [lo as f32, hi as f32]));
     let inside =
         |p: &[f32; 3]| (0..3).all(|k| ranges[k].is_none_or(|[lo, hi]| (lo..=hi).contains(&p[k])));
-    let keep: Vec<usize> = (0..cloud.len())
-        .filter(|&i| {
-            let p = &cloud.points[i];
-            flow_core::cloud::is_finite(p) && inside(p) != negative
-        })
+    let keep: Vec<bool> = cloud
+        .points
+        .iter()
+        .map(|p| flow_core::cloud::is_finite(p) && inside(p) != negative)
         .collect();
-    cloud.select(&keep)
+    cloud.select_mask(&keep)
 }
 
 #[cfg(test)]

@@ -1,16 +1,19 @@
 //! A per-thread byte buffer reused across file reads and writes.
 //!
 //! Fresh memory costs a page fault per 4 KiB page on first touch, which for a
-//! 12 MB frame costs more than parsing it. Reading a sequence of frames through one
-//! reused buffer touches its pages once.
+//! 12 MB frame costs about as much as parsing it. Reading a sequence of frames through
+//! one reused buffer touches its pages once. A kept buffer is also memory held for the
+//! rest of the run, as large as the largest file: buffers past [`KEEP_MAX`] are freed,
+//! so a frame of a million points costs its cloud and not its file besides.
 
 use super::IoError;
 use std::cell::RefCell;
 use std::io::Read as _;
 use std::path::Path;
 
-/// Buffers larger than this are freed after use rather than kept.
-const KEEP_MAX: usize = 64 << 20;
+/// Buffers larger than this are freed after use rather than kept (a 224 × 171 ToF frame
+/// is 0.5 MB, a 64-beam lidar sweep 2 MB: kept; a million points of `x y z`: freed).
+const KEEP_MAX: usize = 4 << 20;
 
 thread_local! {
     static BUFFER: RefCell<Vec<u8>> = const { RefCell::new(Vec::new()) };

@@ -234,24 +234,19 @@ impl Node for PrismNode {
                 .note("hull_vertices", 0.0)
                 .note("inside", 0.0)
                 .with("inside", cloud.select(&[]))
-                .with("rest", cloud.select(&cloud.valid_indices())));
+                .with("rest", cloud.select_mask(&cloud.valid_mask())));
         };
         let inside = prism.select(&cloud.points);
-        let mut is_in = vec![false; cloud.len()];
+        let mut rest = cloud.valid_mask();
         for &i in &inside {
-            is_in[i] = true;
+            rest[i] = false;
         }
-        let rest: Vec<usize> = cloud
-            .valid_indices()
-            .into_iter()
-            .filter(|&i| !is_in[i])
-            .collect();
         Ok(Outputs::new()
             .note("found", 1.0)
             .note("hull_vertices", prism.polygon.len() as f64)
             .note("inside", inside.len() as f64)
             .with("inside", cloud.select(&inside))
-            .with("rest", cloud.select(&rest)))
+            .with("rest", cloud.select_mask(&rest)))
     }
 }
 

@@ -222,17 +222,12 @@ impl Node for RansacNode {
                 .note("found", 0.0)
                 .note("inliers", 0.0)
                 .with("plane", cloud.select(&[]))
-                .with("rest", cloud.select(&cloud.valid_indices())));
+                .with("rest", cloud.select_mask(&cloud.valid_mask())));
         };
-        let mut is_in = vec![false; cloud.len()];
+        let mut rest = cloud.valid_mask();
         for &i in &f.inliers {
-            is_in[i] = true;
+            rest[i] = false;
         }
-        let rest: Vec<usize> = cloud
-            .valid_indices()
-            .into_iter()
-            .filter(|&i| !is_in[i])
-            .collect();
         let [a, b, c, d] = f.coefficients;
         Ok(Outputs::new()
             .note("found", 1.0)
@@ -244,7 +239,7 @@ impl Node for RansacNode {
             .note("inlier_ratio", f.inliers.len() as f64 / valid.max(1) as f64)
             .note("iterations", f.iterations as f64)
             .with("plane", cloud.select(&f.inliers))
-            .with("rest", cloud.select(&rest)))
+            .with("rest", cloud.select_mask(&rest)))
     }
 }
 
