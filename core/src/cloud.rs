@@ -88,6 +88,57 @@ impl ColumnData {
         })
     }
 
+    /// Bytes the scalars take.
+    pub fn byte_len(&self) -> usize {
+        use std::mem::size_of_val;
+        match self {
+            ColumnData::I8(v) => size_of_val(v.as_slice()),
+            ColumnData::U8(v) => size_of_val(v.as_slice()),
+            ColumnData::I16(v) => size_of_val(v.as_slice()),
+            ColumnData::U16(v) => size_of_val(v.as_slice()),
+            ColumnData::I32(v) => size_of_val(v.as_slice()),
+            ColumnData::U32(v) => size_of_val(v.as_slice()),
+            ColumnData::I64(v) => size_of_val(v.as_slice()),
+            ColumnData::U64(v) => size_of_val(v.as_slice()),
+            ColumnData::F32(v) => size_of_val(v.as_slice()),
+            ColumnData::F64(v) => size_of_val(v.as_slice()),
+        }
+    }
+
+    /// Reserves room for `additional` more scalars.
+    pub fn reserve(&mut self, additional: usize) {
+        match self {
+            ColumnData::I8(v) => v.reserve_exact(additional),
+            ColumnData::U8(v) => v.reserve_exact(additional),
+            ColumnData::I16(v) => v.reserve_exact(additional),
+            ColumnData::U16(v) => v.reserve_exact(additional),
+            ColumnData::I32(v) => v.reserve_exact(additional),
+            ColumnData::U32(v) => v.reserve_exact(additional),
+            ColumnData::I64(v) => v.reserve_exact(additional),
+            ColumnData::U64(v) => v.reserve_exact(additional),
+            ColumnData::F32(v) => v.reserve_exact(additional),
+            ColumnData::F64(v) => v.reserve_exact(additional),
+        }
+    }
+
+    /// Appends `other`'s scalars; `false` (and nothing appended) when its type differs.
+    pub fn append(&mut self, other: &ColumnData) -> bool {
+        match (self, other) {
+            (ColumnData::I8(a), ColumnData::I8(b)) => a.extend_from_slice(b),
+            (ColumnData::U8(a), ColumnData::U8(b)) => a.extend_from_slice(b),
+            (ColumnData::I16(a), ColumnData::I16(b)) => a.extend_from_slice(b),
+            (ColumnData::U16(a), ColumnData::U16(b)) => a.extend_from_slice(b),
+            (ColumnData::I32(a), ColumnData::I32(b)) => a.extend_from_slice(b),
+            (ColumnData::U32(a), ColumnData::U32(b)) => a.extend_from_slice(b),
+            (ColumnData::I64(a), ColumnData::I64(b)) => a.extend_from_slice(b),
+            (ColumnData::U64(a), ColumnData::U64(b)) => a.extend_from_slice(b),
+            (ColumnData::F32(a), ColumnData::F32(b)) => a.extend_from_slice(b),
+            (ColumnData::F64(a), ColumnData::F64(b)) => a.extend_from_slice(b),
+            _ => return false,
+        }
+        true
+    }
+
     /// Keeps the scalars of the points in `indices` (each point holds `count` scalars).
     pub fn select(&self, indices: &[usize], count: usize) -> ColumnData {
         self.gather(indices.iter().copied(), indices.len(), count)
@@ -173,6 +224,20 @@ impl PointCloud {
     /// True when the cloud holds no point.
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
+    }
+
+    /// Bytes its per-point data takes (positions, attributes and extra columns).
+    pub fn byte_len(&self) -> usize {
+        fn bytes<T>(v: &Option<Vec<T>>) -> usize {
+            v.as_deref().map_or(0, std::mem::size_of_val)
+        }
+        std::mem::size_of_val(self.points.as_slice())
+            + bytes(&self.normals)
+            + bytes(&self.curvature)
+            + bytes(&self.intensity)
+            + bytes(&self.rgb)
+            + bytes(&self.labels)
+            + self.extra.iter().map(|c| c.data.byte_len()).sum::<usize>()
     }
 
     /// True when the cloud keeps its sensor layout (`height > 1`).
@@ -341,6 +406,7 @@ mod tests {
         let m = c.select_mask(&[true, false, false, true]);
         assert_eq!(m, c.select(&[0, 3]));
         assert_eq!(m.extra[0].data, ColumnData::U16(vec![1, 2, 7, 8]));
+        assert_eq!(m.byte_len(), 2 * 12 + 2 * 4 + 4 * 2);
         assert!(m.check_consistent().is_ok());
         // Flags past the last point are ignored; missing ones count as unset.
         assert_eq!(

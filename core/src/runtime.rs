@@ -155,6 +155,21 @@ fn is_zero(n: &usize) -> bool {
 /// Frames between two samples of resident memory.
 pub const MEMORY_EVERY: usize = 100;
 
+/// Bytes of source clouds a batch of frames may hold at once: frames of a million points
+/// are loaded a few at a time, small frames four per thread.
+pub const BATCH_BYTES: usize = 256 << 20;
+
+/// Frames in the next batch: four per thread (at least 8), fewer when the frames seen so
+/// far average `frame_bytes` and that many would hold more than [`BATCH_BYTES`], but
+/// never fewer than the threads. Before any frame is seen, one per thread.
+fn batch_len(threads: usize, frame_bytes: Option<usize>) -> usize {
+    let threads = threads.max(1);
+    match frame_bytes {
+        None => threads,
+        Some(b) => (BATCH_BYTES / b.max(1)).clamp(threads, (threads * 4).max(8)),
+    }
+}
+
 /// Resident memory over a run.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct MemoryStats {
@@ -675,11 +690,18 @@ impl<'a> Runner<'a> {
             memory: Vec::new(),
         };
         let total = todo.len();
-        let batch = (threads * 4).max(8);
+        let (mut loaded, mut loaded_bytes) = (0usize, 0usize);
         let mut start = 0;
         while start < total {
-            let end = (start + batch).min(total);
+            let frame_bytes = (loaded > 0).then(|| loaded_bytes / loaded);
+            let end = (start + batch_len(threads, frame_bytes)).min(total);
             let mut states = self.load(frames, &todo[start..end], &mut w.share.timings[0])?;
+            for st in &states {
+                if let Some(Some(Value::Cloud(c))) = st.slots.first() {
+                    loaded += 1;
+                    loaded_bytes = loaded_bytes.saturating_add(c.byte_len());
+                }
+            }
             for (k, node) in self.nodes.iter().enumerate() {
                 let cn = &self.graph.nodes[k];
                 let results: Vec<Option<Result<f64, String>>> = match node {
@@ -1044,6 +1066,22 @@ mod tests {
         };
         let c = g.nodes.iter().position(|n| n.id == "c").unwrap();
         assert_eq!(release_plan(&g, &[tap])[c], vec![slot("c.metrics")]);
+    }
+
+    #[test]
+    fn batches_shrink_for_large_frames_but_keep_every_thread_busy() {
+        use super::{BATCH_BYTES, batch_len};
+        assert_eq!(batch_len(2, None), 2);
+        assert_eq!(
+            batch_len(2, Some(460_000)),
+            8,
+            "a ToF frame: the usual batch"
+        );
+        assert_eq!(batch_len(16, Some(460_000)), 64);
+        assert_eq!(batch_len(2, Some(BATCH_BYTES / 3)), 3);
+        assert_eq!(batch_len(16, Some(12 << 20)), 21, "1 M points of x y z");
+        assert_eq!(batch_len(2, Some(usize::MAX)), 2);
+        assert_eq!(batch_len(0, Some(0)), 8);
     }
 
     #[test]

@@ -74,11 +74,37 @@ pub fn sniff(bytes: &[u8]) -> Format {
 }
 
 /// Reads a point cloud from a PCD, PLY or text file, detecting the format from its
-/// content.
+/// content. A PCD file goes to [`pcd::read_pcd`], which reads binary data in slices;
+/// the others are read whole.
 pub fn read_cloud(path: &Path) -> Result<PointCloud, IoError> {
+    if sniff_file(path)? == Some(Format::Pcd) {
+        return pcd::read_pcd(path);
+    }
     buffer::with_file(path, |bytes| {
         parse_cloud(bytes, &path.display().to_string())
     })
+}
+
+/// [`sniff`] on the file's first 64 KiB, `None` when they are not enough to tell.
+fn sniff_file(path: &Path) -> Result<Option<Format>, IoError> {
+    use std::io::Read as _;
+    const HEAD: u64 = 64 << 10;
+    let mut head = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(HEAD).read_to_end(&mut head))
+        .map_err(|e| IoError::os(path, e))?;
+    if head.is_empty() {
+        return Ok(None);
+    }
+    // A line cut at the end of the head could read as another keyword: leave it out.
+    if head.len() as u64 == HEAD {
+        let whole_lines = head.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+        head.truncate(whole_lines);
+        if head.is_empty() {
+            return Ok(None);
+        }
+    }
+    Ok(Some(sniff(&head)))
 }
 
 /// Parses a point cloud of any supported format; `name` is used in error messages.

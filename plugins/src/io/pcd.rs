@@ -65,8 +65,103 @@ impl FromStr for PcdData {
 }
 
 /// Reads a PCD file (the encoding is detected from its header).
+///
+/// `DATA binary` is read in slices of about [`SLICE_BYTES`], each decoded as it comes,
+/// so a large file costs its cloud and not its bytes besides; other encodings, and any
+/// header this reader rejects, go through the whole-file reader, which gives the error.
 pub fn read_pcd(path: &Path) -> Result<PointCloud, IoError> {
-    buffer::with_file(path, |bytes| parse_pcd(bytes, &path.display().to_string()))
+    let name = path.display().to_string();
+    match read_binary_sliced(path, &name)? {
+        Some(cloud) => Ok(cloud),
+        None => buffer::with_file(path, |bytes| parse_pcd(bytes, &name)),
+    }
+}
+
+/// Bytes of a binary body read and decoded at a time by [`read_pcd`].
+const SLICE_BYTES: usize = 1 << 20;
+
+/// Bytes read to find the header (longer headers take the whole-file path).
+const HEAD_BYTES: u64 = 64 << 10;
+
+/// [`read_pcd`] for `DATA binary`: `None` when the file is not binary PCD with a header
+/// that parses within [`HEAD_BYTES`].
+fn read_binary_sliced(path: &Path, name: &str) -> Result<Option<PointCloud>, IoError> {
+    use std::io::Read as _;
+    let os = |e| IoError::os(path, e);
+    let mut file = std::fs::File::open(path).map_err(os)?;
+    let mut body = Vec::new();
+    (&mut file)
+        .take(HEAD_BYTES)
+        .read_to_end(&mut body)
+        .map_err(os)?;
+    let Ok(h) = parse_header(&body, name) else {
+        return Ok(None);
+    };
+    let row = record_size(&h, name)?;
+    if h.data != PcdData::Binary || row == 0 {
+        return Ok(None);
+    }
+    let len = file.metadata().map_err(os)?.len();
+    let avail = usize::try_from(len)
+        .unwrap_or(usize::MAX)
+        .saturating_sub(h.data_offset);
+    needed(&h, row, avail, "DATA binary", name)?;
+    body.drain(..h.data_offset.min(body.len()));
+    let per_slice = (SLICE_BYTES / row.max(1)).max(1);
+    let mut points: Option<Vec<[f32; 3]>> = None;
+    let mut fields: Vec<RawField> = Vec::new();
+    let mut done = 0;
+    loop {
+        let n = per_slice.min(h.points - done);
+        let want = n * row;
+        if body.len() < want {
+            let more = (want - body.len()) as u64;
+            (&mut file).take(more).read_to_end(&mut body).map_err(os)?;
+        }
+        if body.len() < want {
+            // Cut short while read: the same error as a file cut short before.
+            needed(&h, row, done * row + body.len(), "DATA binary", name)?;
+        }
+        let slice = Header {
+            points: n,
+            data_offset: 0,
+            ..h.clone()
+        };
+        let (p, f) = decode_binary(&slice, &body, name)?;
+        if done == 0 {
+            let rest = h.points - n;
+            points = p.map(|mut p| {
+                p.reserve_exact(rest);
+                p
+            });
+            fields = f;
+            for field in &mut fields {
+                field.data.reserve(rest * field.count);
+            }
+        } else {
+            if let (Some(all), Some(p)) = (&mut points, p) {
+                all.extend_from_slice(&p);
+            }
+            for (all, part) in fields.iter_mut().zip(&f) {
+                all.data.append(&part.data);
+            }
+        }
+        body.drain(..want);
+        done += n;
+        if done >= h.points {
+            break;
+        }
+    }
+    attrs::assemble(
+        points,
+        fields,
+        h.width,
+        h.height,
+        h.viewpoint,
+        name,
+        Attr::from_pcd_name,
+    )
+    .map(Some)
 }
 
 /// Parses PCD bytes; `name` is used in error messages.
@@ -219,7 +314,7 @@ impl FieldSpec {
 }
 
 /// A parsed and checked PCD header.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 struct Header {
     fields: Vec<FieldSpec>,
     width: usize,
@@ -1045,5 +1140,43 @@ mod tests {
         let e =
             err(b"FIELDS x y z\nWIDTH 99999999999\nDATA binary_compressed\n\x10\0\0\0\0\0\0\x10");
         assert!(e.contains("compressed size 16 is larger"), "{e}");
+    }
+
+    #[test]
+    fn binary_files_read_in_slices_equal_the_whole_file_read() {
+        let dir = tempfile::tempdir().unwrap();
+        // 100,003 points of 22 bytes: three slices, the last one short.
+        let n = 100_003;
+        let mut c = PointCloud::from_points(
+            (0..n)
+                .map(|i| [i as f32, f32::NAN, -(i as f32) * 1e-3])
+                .collect(),
+        );
+        c.intensity = Some((0..n).map(|i| i as f32 * 0.5).collect());
+        c.extra.push(Column {
+            name: "ring".into(),
+            count: 3,
+            data: ColumnData::U16((0..3 * n).map(|i| i as u16).collect()),
+        });
+        let path = dir.path().join("c.pcd");
+        write_pcd(&path, &c, PcdData::Binary).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(bytes.len() > 2 * SLICE_BYTES);
+        let read = read_pcd(&path).unwrap();
+        assert_same(&read, &parse_pcd(&bytes, "c.pcd").unwrap());
+        assert_same(&read, &c);
+        // Cut short: the same message as the whole-file reader's.
+        let cut = dir.path().join("cut.pcd");
+        std::fs::write(&cut, &bytes[..bytes.len() - 7]).unwrap();
+        let whole = parse_pcd(&bytes[..bytes.len() - 7], &cut.display().to_string());
+        assert_eq!(
+            read_pcd(&cut).unwrap_err().to_string(),
+            whole.unwrap_err().to_string()
+        );
+        // No points: the fields still exist.
+        let empty = dir.path().join("empty.pcd");
+        write_pcd(&empty, &c.select(&[]), PcdData::Binary).unwrap();
+        let e = read_pcd(&empty).unwrap();
+        assert!(e.is_empty() && e.intensity == Some(vec![]) && e.extra.len() == 1);
     }
 }
