@@ -44,7 +44,25 @@ fn setup() -> (PointCloud, Filter, ParticleFilterParams) {
     let mut filter = Filter::new(r, &p, &mut rng(1));
     let s = filter.estimate.0;
     filter.estimate = State([s[0] + 0.005, s[1], s[2], 0.05, 0.0, 0.0]);
+    if let Some(dir) = std::env::var_os("FLOW_TRACK_DUMP") {
+        dump(std::path::Path::new(&dir), &scene, &filter);
+    }
     (scene, filter, p)
+}
+
+/// Writes the bench's input for `tools/pcl-tracker/` (PCL's tracker on the same data):
+/// `scene.pcd`, `reference.pcd` (relative to its centroid) and `pose.txt` (the
+/// estimate: x y z roll pitch yaw).
+fn dump(dir: &std::path::Path, scene: &PointCloud, filter: &Filter) {
+    use flow_plugins::io::{PcdData, pcd::write_pcd};
+    std::fs::create_dir_all(dir).unwrap();
+    write_pcd(&dir.join("scene.pcd"), scene, PcdData::Binary).unwrap();
+    let r = filter.reference.points.iter().map(|p| p.map(|c| c as f32));
+    let reference = PointCloud::from_points(r.collect());
+    write_pcd(&dir.join("reference.pcd"), &reference, PcdData::Binary).unwrap();
+    let pose: Vec<String> = filter.estimate.0.iter().map(|v| v.to_string()).collect();
+    std::fs::write(dir.join("pose.txt"), pose.join(" ") + "\n").unwrap();
+    eprintln!("wrote {}", dir.display());
 }
 
 fn bench(c: &mut Criterion) {
