@@ -69,7 +69,7 @@ fn bench(c: &mut Criterion) {
     let (cloud, filter, p) = setup();
     let mut warm = filter.clone();
     let (lo, hi) = warm.crop_box(p.maximum_distance_m);
-    let scene = Scene::new(&cloud, lo, hi);
+    let scene = Scene::new(&cloud, lo, hi, p.maximum_distance_m);
     // The first step only weights; later ones resample too.
     warm.step(&scene, &p, &mut rng(2));
     let mut g = c.benchmark_group("particle_filter");
@@ -78,7 +78,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             let mut f = warm.clone();
             let (lo, hi) = f.crop_box(p.maximum_distance_m);
-            let scene = Scene::new(&cloud, lo, hi);
+            let scene = Scene::new(&cloud, lo, hi, p.maximum_distance_m);
             let s = f.step(&scene, &p, &mut rng(3));
             assert_eq!(f.particles.len(), 1000);
             black_box(s)

@@ -102,38 +102,64 @@ impl Grid {
         })
     }
 
-    /// Calls `f` with the cloud index of every point strictly closer than `radius`, until
-    /// `f` returns false.
+    /// Calls `f` with every point of the 3 × 3 × 3 cells around `q` and its cloud index,
+    /// until `f` returns false. Every point within [`Grid::radius`] of `q` is among them.
     #[inline]
-    fn for_each_within(&self, q: &[f64; 3], radius: f64, mut f: impl FnMut(usize) -> bool) {
-        let r2 = radius * radius;
-        let cell = |a: usize| (q[a] * self.inv).floor() as i64 - self.origin[a];
-        let (cx, cy, cz) = (cell(0), cell(1), cell(2));
-        let d = [
-            self.dims[0] as i64,
-            self.dims[1] as i64,
-            self.dims[2] as i64,
-        ];
-        let (x0, x1) = ((cx - 1).max(0), (cx + 1).min(d[0] - 1));
+    fn for_each_near(&self, q: &[f64; 3], mut f: impl FnMut(&[f64; 3], usize) -> bool) {
+        let d = self.dims.map(|v| v as i64);
+        let span = |a: usize| {
+            let c = ((q[a] * self.inv).floor() as i64).saturating_sub(self.origin[a]);
+            (
+                c.saturating_sub(1).max(0),
+                c.saturating_add(1).min(d[a] - 1),
+            )
+        };
+        let ((x0, x1), (y0, y1), (z0, z1)) = (span(0), span(1), span(2));
         if x0 > x1 {
             return;
         }
-        for z in (cz - 1).max(0)..=(cz + 1).min(d[2] - 1) {
-            for y in (cy - 1).max(0)..=(cy + 1).min(d[1] - 1) {
+        for z in z0..=z1 {
+            for y in y0..=y1 {
                 let row = (y + d[1] * z) * d[0];
                 let s = self.starts[(row + x0) as usize] as usize;
                 let e = self.starts[(row + x1) as usize + 1] as usize;
                 for (p, &id) in self.pts[s..e].iter().zip(&self.ids[s..e]) {
-                    let dx = p[0] - q[0];
-                    let dy = p[1] - q[1];
-                    let dz = p[2] - q[2];
-                    if dx * dx + dy * dy + dz * dz < r2 && !f(id) {
+                    if !f(p, id) {
                         return;
                     }
                 }
             }
         }
     }
+
+    /// Calls `f` with the cloud index of every point strictly closer than `radius`, until
+    /// `f` returns false.
+    #[inline]
+    fn for_each_within(&self, q: &[f64; 3], radius: f64, mut f: impl FnMut(usize) -> bool) {
+        let r2 = radius * radius;
+        self.for_each_near(q, |p, id| !(squared_distance(p, q) < r2) || f(id));
+    }
+
+    /// The cloud index and squared distance of the nearest point of the cells around `q`:
+    /// the nearest point of all when one lies within [`Grid::radius`].
+    fn nearest(&self, q: &[f64; 3]) -> Option<(usize, f64)> {
+        let mut best: Option<(usize, f64)> = None;
+        self.for_each_near(q, |p, id| {
+            let s2 = squared_distance(p, q);
+            if best.is_none_or(|(_, b)| s2 < b) {
+                best = Some((id, s2));
+            }
+            true
+        });
+        best
+    }
+}
+
+/// `|p − q|²`, summed as kiddo sums it.
+#[inline]
+fn squared_distance(p: &[f64; 3], q: &[f64; 3]) -> f64 {
+    let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
+    dx * dx + dy * dy + dz * dz
 }
 
 /// One neighbour found by a query.
@@ -271,6 +297,21 @@ impl SpatialIndex {
             return n >= k;
         }
         self.count_within(query, radius) >= k
+    }
+
+    /// The nearest point to `query` when its distance, squared, is below `radius`
+    /// squared (what [`SpatialIndex::nearest_one`] and that check give), else `None`.
+    /// The radius grid answers it when it serves `radius`: the particle filter asks this
+    /// 1.5 M times a step, and 27 cells of a few points each beat a tree descent.
+    pub fn nearest_within(&self, query: &[f64; 3], radius: f64) -> Option<Neighbour> {
+        let n = match self.grid.as_ref().filter(|g| radius <= g.radius) {
+            Some(g) => g.nearest(query).map(|(index, s2)| Neighbour {
+                index,
+                distance: s2.sqrt(),
+            }),
+            None => self.nearest_one(query),
+        }?;
+        (n.distance * n.distance < radius * radius).then_some(n)
     }
 
     /// The nearest point to `query` in `f64` coordinates (a point at the query itself
@@ -641,6 +682,38 @@ mod tests {
                 assert!(grid.has_within(p, r, a.len()) && !grid.has_within(p, r, a.len() + 1));
             }
         }
+        // Nearest within a radius, for queries on, near and far from the points.
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            (state >> 40) as f64 / (1u64 << 24) as f64
+        };
+        let (mut found, mut none) = (0, 0);
+        for _ in 0..5000 {
+            let q = [next() * 0.3 - 0.15, next() * 0.3 - 0.15, next() * 0.2 - 0.1];
+            for r in [0.005, 0.02] {
+                let want = tree
+                    .nearest_one(&q)
+                    .filter(|n| n.distance * n.distance < r * r);
+                let got = grid.nearest_within(&q, r);
+                assert_eq!(got.map(|n| n.index), want.map(|n| n.index), "{q:?} {r}");
+                assert_eq!(got.map(|n| n.distance), want.map(|n| n.distance));
+                assert_eq!(
+                    tree.nearest_within(&q, r).map(|n| n.index),
+                    want.map(|n| n.index)
+                );
+                if got.is_some() {
+                    found += 1;
+                } else {
+                    none += 1;
+                }
+            }
+        }
+        assert!(found > 500 && none > 500, "{found} found, {none} not");
+        assert!(grid.nearest_within(&[f64::NAN; 3], 0.02).is_none());
+        assert!(grid.nearest_within(&[1e300, -1e300, 0.0], 0.02).is_none());
         // A sparse extent falls back to the tree.
         assert!(
             SpatialIndex::for_radius(&[[0.0; 3], [1e4; 3]], 0.01)

@@ -656,13 +656,15 @@ impl Reference {
 pub struct Scene<'a> {
     /// The whole input cloud.
     pub cloud: &'a PointCloud,
-    /// The k-d tree over the cropped input.
-    pub index: SpatialIndex,
+    /// The cropped input, indexed for nearest points within the maximum distance.
+    index: SpatialIndex,
+    max_distance: f64,
 }
 
 impl<'a> Scene<'a> {
-    /// The finite points of `cloud` inside the box `[lo, hi]`, indexed.
-    pub fn new(cloud: &'a PointCloud, lo: [f64; 3], hi: [f64; 3]) -> Scene<'a> {
+    /// The finite points of `cloud` inside the box `[lo, hi]`, indexed for nearest points
+    /// closer than `max_distance` (the coherence's `maximum_distance_m`).
+    pub fn new(cloud: &'a PointCloud, lo: [f64; 3], hi: [f64; 3], max_distance: f64) -> Scene<'a> {
         let subset: Vec<usize> = (0..cloud.len())
             .filter(|&i| {
                 let p = cloud.points[i];
@@ -674,7 +676,8 @@ impl<'a> Scene<'a> {
             .collect();
         Scene {
             cloud,
-            index: SpatialIndex::from_subset(&cloud.points, &subset),
+            index: SpatialIndex::for_radius_subset(&cloud.points, &subset, max_distance),
+            max_distance,
         }
     }
 }
@@ -682,7 +685,6 @@ impl<'a> Scene<'a> {
 /// The coherence settings of the likelihood.
 #[derive(Clone, Copy, Debug)]
 struct Coherence {
-    max_sq: f64,
     distance_weight: f64,
     use_normal: bool,
     normal_weight: f64,
@@ -692,7 +694,6 @@ struct Coherence {
 impl Coherence {
     fn of(p: &ParticleFilterParams) -> Coherence {
         Coherence {
-            max_sq: p.maximum_distance_m * p.maximum_distance_m,
             distance_weight: p.distance_weight,
             use_normal: p.use_normal,
             normal_weight: p.normal_weight,
@@ -727,13 +728,13 @@ impl Coherence {
                 }
                 n_ref = Some(n);
             }
-            let Some(nb) = scene.index.nearest_one(&[q.x, q.y, q.z]) else {
-                break;
+            let Some(nb) = scene
+                .index
+                .nearest_within(&[q.x, q.y, q.z], scene.max_distance)
+            else {
+                continue;
             };
             let d2 = nb.distance * nb.distance;
-            if d2 >= self.max_sq {
-                continue;
-            }
             let mut c = 1.0 / (1.0 + self.distance_weight * d2);
             if let Some(n) = n_ref {
                 let m = scene_normals
@@ -1000,7 +1001,7 @@ impl Tracker {
                 hi[k] = hi[k].max(b[k]);
             }
         }
-        let scene = Scene::new(cloud, lo, hi);
+        let scene = Scene::new(cloud, lo, hi, self.p.maximum_distance_m);
         let coherence = Coherence::of(&self.p);
         for (i, f) in self.filters.iter_mut().enumerate() {
             let mut r = rng(frame_seed(seed, "resample", i));
