@@ -137,7 +137,10 @@ impl Grid {
     #[inline]
     fn for_each_within(&self, q: &[f64; 3], radius: f64, mut f: impl FnMut(usize) -> bool) {
         let r2 = radius * radius;
-        self.for_each_near(q, |p, id| !(squared_distance(p, q) < r2) || f(id));
+        self.for_each_near(q, |p, id| {
+            let inside = squared_distance(p, q) < r2;
+            !inside || f(id)
+        });
     }
 
     /// The cloud index and squared distance of the nearest point of the cells around `q`:
