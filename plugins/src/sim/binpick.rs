@@ -117,36 +117,22 @@ pub fn build_scene(params: &BinpickParams, index: usize, seed: u64) -> (Scene, C
     (scene, camera, stacking)
 }
 
-/// A flying pixel lying within this distance of a part's surface (before range noise)
-/// is labelled with that part, metres.
-pub const FLYING_SNAP: f32 = 0.003;
-
-/// The truth of a flying pixel whose noise-free world point is `w`.
-///
-/// A flying pixel mixes two surfaces. Scored as segmentation, a return that lies on a
-/// part (within [`FLYING_SNAP`], nearer than any bin or table surface) is that part's
-/// point, since any segmenter groups it there; one left floating between surfaces, or
-/// nearest the bin, is background (-1).
+/// The truth of a flying pixel whose noise-free world point is `w`, by
+/// [`tof::flying_owner`]: the part it lies on, or -1 (bin or in between).
 fn flying_instance(scene: &Scene, poses: &[Pose], w: Vec3) -> i32 {
     let statics = scene
         .slabs
         .iter()
         .map(|s| s.shape.distance_to_point(&s.pose, w, true))
         .fold(f32::MAX, f32::min);
-    let (mut reach, mut best) = (FLYING_SNAP.min(statics), -1);
-    for (i, (p, pose)) in scene.parts.iter().zip(poses).enumerate() {
-        if let Some(proj) = p
+    tof::flying_owner(statics, scene.parts.len(), |i, reach| {
+        let (part, pose) = scene.parts.get(i).zip(poses.get(i))?;
+        let proj = part
             .model
             .mesh
-            .project_point_with_max_dist(pose, w, false, reach)
-        {
-            let d = (proj.point - w).length();
-            if d < reach {
-                (reach, best) = (d, i as i32);
-            }
-        }
-    }
-    best
+            .project_point_with_max_dist(pose, w, false, reach)?;
+        Some((proj.point - w).length())
+    })
 }
 
 /// Renders frame `index` of a `sim.binpick` run: the organized cloud and its truth.
@@ -177,10 +163,7 @@ pub fn render_scene_with(
     let k = tof::Intrinsics::PICO_FLEXX;
     let mut image = tof::expose_with(&hits, &k, &model, params.noise.then_some(&mut noise_rng));
     let poses: Vec<Pose> = scene.parts.iter().map(|p| p.pose()).collect();
-    for &(i, depth) in &image.flying {
-        let w = camera.to_world(k.ray(i % k.width, i / k.width) * depth);
-        image.instance[i] = flying_instance(&scene, &poses, w);
-    }
+    image.label_flying(&k, &camera, |w| flying_instance(&scene, &poses, w));
     let class: Vec<i32> = image
         .instance
         .iter()

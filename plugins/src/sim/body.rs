@@ -211,6 +211,22 @@ impl Posed {
             .fold(f32::MAX, f32::min)
     }
 
+    /// [`Posed::surface_distance`] when it is below `max`, else `None`; parts whose
+    /// box lies `max` or farther away are skipped.
+    pub fn surface_distance_within(&self, p: Vec3, max: f32) -> Option<f32> {
+        let outside = |b: &Aabb| (b.mins - p).max(p - b.maxs).max(Vec3::ZERO).length();
+        if outside(&self.aabb) >= max {
+            return None;
+        }
+        let d = self
+            .parts
+            .iter()
+            .filter(|(pose, s)| outside(&s.compute_aabb(pose)) < max)
+            .map(|(pose, s)| s.distance_to_point(pose, p, false).abs())
+            .fold(f32::MAX, f32::min);
+        (d < max).then_some(d)
+    }
+
     /// Lowest world z of the body's surface.
     pub fn lowest(&self) -> f32 {
         self.parts

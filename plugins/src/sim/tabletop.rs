@@ -8,7 +8,8 @@
 //! a stable track id. The other objects rest on the table and do not move. Rotations
 //! are about world axes through the object's centre; the moving object is lifted just
 //! enough never to sink into the table. The camera and noise model are those of
-//! `sim.binpick` (see `tof`), with its own image size and field of view.
+//! `sim.binpick` (see `tof`), with its own image size and field of view, and flying
+//! pixels get the same truth rule ([`tof::flying_owner`]).
 
 use std::f32::consts::{FRAC_PI_2, FRAC_PI_4, PI, TAU};
 
@@ -530,7 +531,18 @@ impl TabletopSim {
     }
 
     /// Renders frame `index`: the organized cloud (camera frame) and its truth.
+    ///
+    /// Instances: the object a pixel's ray hits, -1 for table, floor and invalid
+    /// pixels; a flying pixel by [`tof::flying_owner`] (the object it lies on, if nearer
+    /// than the table and floor).
     pub fn render(&self, index: usize) -> Result<SourceFrame, String> {
+        self.render_with(index, true)
+    }
+
+    /// [`TabletopSim::render`]; `range_noise: false` leaves out the range noise but
+    /// keeps flying pixels and dropouts (when `noise` is on), so a test can judge the
+    /// truth exactly.
+    pub fn render_with(&self, index: usize, range_noise: bool) -> Result<SourceFrame, String> {
         let (s, t) = self.time(index);
         let scene = self
             .scenes
@@ -549,15 +561,25 @@ impl TabletopSim {
         let model = SensorModel {
             max_depth: self.params.max_depth_m as f32,
             grazing_limit_deg: self.params.grazing_limit_deg.map(|g| g as f32),
-            ..SensorModel::default()
+            range_noise,
         };
         let mut noise_rng = rng(frame_seed(self.base_seed, "sim.tabletop.noise", index));
-        let image = tof::expose_with(
+        let mut image = tof::expose_with(
             &hits,
             k,
             &model,
             self.params.noise.then_some(&mut noise_rng),
         );
+        image.label_flying(k, &scene.camera, |w| {
+            let statics = scene
+                .statics
+                .iter()
+                .map(|s| s.surface_distance(w))
+                .fold(f32::MAX, f32::min);
+            tof::flying_owner(statics, posed.len(), |i, reach| {
+                posed.get(i)?.surface_distance_within(w, reach)
+            })
+        });
         let class: Vec<i32> = image
             .instance
             .iter()

@@ -1,10 +1,11 @@
-//! Tests of `sim.binpick` renders.
+//! Tests of `sim.binpick` and `sim.tabletop` renders.
 
 use parry3d::math::Vec3;
 use parry3d::query::PointQuery;
 
 use super::binpick::{BinpickParams, build_scene, render_scene, render_scene_with};
 use super::scene::Stacking;
+use super::tabletop::{self, Motion, TabletopParams, TabletopSim};
 use super::tof;
 
 fn params(stacking: Stacking, noise: bool) -> BinpickParams {
@@ -168,6 +169,102 @@ fn foreground_points_lie_on_their_meshes() {
             assert!(stats.flying > 1000, "{} flying pixels", stats.flying);
         }
     }
+}
+
+/// The table-top truth judged as binpick's above, with flying pixels and dropouts on and
+/// range noise off, on still and moving (`free`) frames: every point labelled with an
+/// object lies within 3 mm of that object's posed surface and carries its class; no
+/// background point off the table and floor lies on an object; some flying pixels are
+/// labelled with the object they lie on.
+#[test]
+fn tabletop_flying_pixels_on_objects_carry_their_labels() {
+    let mut stats = TruthStats::default();
+    for seed in 0..4 {
+        let p = TabletopParams {
+            frames: 21,
+            sequence_length: 21,
+            motion: Motion::Free,
+            ..TabletopParams::default()
+        };
+        let sim = TabletopSim::new(p.clone(), seed).expect("valid parameters");
+        let scene = sim.scene(0).expect("scene");
+        let cam = scene.camera_pose();
+        for index in [0, 20] {
+            let (_, t) = sim.time(index);
+            let posed: Vec<_> = (0..scene.items.len())
+                .map(|i| scene.items[i].body.at(scene.pose(i, t)))
+                .collect();
+            let far = p.max_depth_m as f32 + 1.0;
+            let hits = tabletop::cast(
+                &sim.intrinsics(),
+                &scene.camera,
+                &scene.statics,
+                &posed,
+                far,
+            );
+            let f = sim.render_with(index, false).expect("frame");
+            let truth = f.truth.unwrap_or_default();
+            let inst = truth.instance.unwrap_or_default();
+            let class = truth.class.unwrap_or_default();
+            let mut fg = 0;
+            for (i, q) in f.cloud.points.iter().enumerate() {
+                if !q[2].is_finite() {
+                    assert_eq!((inst[i], class[i]), (-1, -1), "invalid pixel {i}");
+                    continue;
+                }
+                let w = cam * Vec3::from(*q);
+                let flying = (hits[i].depth - q[2]).abs() > 1e-4;
+                stats.flying += usize::from(flying);
+                let Ok(id) = usize::try_from(inst[i]) else {
+                    assert_eq!(
+                        class[i], -1,
+                        "seed {seed}: pixel {i} class without instance"
+                    );
+                    let statics = scene
+                        .statics
+                        .iter()
+                        .map(|s| s.surface_distance(w))
+                        .fold(f32::MAX, f32::min);
+                    if statics > 0.001 {
+                        for (j, o) in posed.iter().enumerate() {
+                            let d = o.surface_distance(w);
+                            assert!(
+                                d >= 0.0005,
+                                "seed {seed} frame {index}: background pixel {i} lies {d} m \
+                                 from object {j} and {statics} m from the table"
+                            );
+                        }
+                    }
+                    continue;
+                };
+                fg += 1;
+                stats.flying_on_parts += usize::from(flying);
+                assert_eq!(class[i], scene.items[id].body.class, "pixel {i}");
+                let d = posed[id].surface_distance(w);
+                assert!(
+                    d <= 0.003,
+                    "seed {seed} frame {index}: pixel {i} of object {id} lies {d} m off it"
+                );
+                stats.worst = stats.worst.max(d);
+                stats.labelled += 1;
+            }
+            assert!(
+                fg > 300,
+                "seed {seed} frame {index}: only {fg} object points"
+            );
+        }
+    }
+    eprintln!(
+        "tabletop: max distance of a labelled point to its object {:.6} m over {} points; \
+         {} of {} flying pixels on objects",
+        stats.worst, stats.labelled, stats.flying_on_parts, stats.flying
+    );
+    assert!(stats.flying > 1000, "{} flying pixels", stats.flying);
+    assert!(
+        stats.flying_on_parts > 20,
+        "only {} flying pixels labelled with an object",
+        stats.flying_on_parts
+    );
 }
 
 #[test]

@@ -3,8 +3,9 @@
 //! Noise model (when enabled): range noise with sigma = 0.5 mm + 0.25 % of the range,
 //! growing at grazing incidence as `1 / sqrt(max(cos θ, 0.25))`; about 1 % of all
 //! pixels become "flying pixels" at depth edges, with a depth between the foreground
-//! and the background and no instance here (a simulator with the scene's geometry may
-//! label them, see [`Image::flying`]); 0.5 % of the pixels are dropped at random.
+//! and the background and no instance here (a simulator with the scene's geometry
+//! labels them by [`flying_owner`], see [`Image::label_flying`]); 0.5 % of the pixels
+//! are dropped at random.
 //! Optionally, pixels seen at an incidence angle beyond a limit return nothing (NaN),
 //! as a real sensor loses grazing returns.
 //!
@@ -221,6 +222,52 @@ pub struct Image {
     pub instance: Vec<i32>,
     /// The flying pixels that stayed valid: pixel index and depth before range noise.
     pub flying: Vec<(usize, f32)>,
+}
+
+/// A flying pixel lying within this distance of an object's surface (before range
+/// noise) is labelled with that object, metres.
+pub const FLYING_SNAP: f32 = 0.003;
+
+/// The ground-truth instance of a flying pixel, from the distances of its noise-free
+/// point to the scene's surfaces.
+///
+/// A flying pixel mixes two surfaces. Scored as segmentation, a return that lies on an
+/// object (within [`FLYING_SNAP`], nearer than any static surface such as a bin or a
+/// table) is that object's point, since any segmenter groups it there; one left
+/// floating between surfaces, or nearest a static surface, is background (-1).
+/// `statics` is the distance to the nearest static surface; `near(i, reach)` is the
+/// distance to object `i` (of `objects`), and may be `None` when it is `reach` or more.
+/// Ties go to the lower index.
+pub fn flying_owner(
+    statics: f32,
+    objects: usize,
+    mut near: impl FnMut(usize, f32) -> Option<f32>,
+) -> i32 {
+    let (mut reach, mut best) = (FLYING_SNAP.min(statics), -1);
+    for i in 0..objects {
+        if let Some(d) = near(i, reach)
+            && d < reach
+        {
+            (reach, best) = (d, i as i32);
+        }
+    }
+    best
+}
+
+impl Image {
+    /// Sets the instance of every flying pixel to `owner` of its noise-free world point,
+    /// for an image of a camera at `camera` with intrinsics `k`.
+    pub fn label_flying(
+        &mut self,
+        k: &Intrinsics,
+        camera: &Camera,
+        mut owner: impl FnMut(Vec3) -> i32,
+    ) {
+        for &(i, depth) in &self.flying {
+            let w = camera.to_world(k.ray(i % k.width, i / k.width) * depth);
+            self.instance[i] = owner(w);
+        }
+    }
 }
 
 /// Turns hits into points, applying the noise model when `rng` is given.
