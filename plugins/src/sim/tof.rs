@@ -12,8 +12,10 @@
 //! The image size and focal lengths come from [`Intrinsics`]; the constants below are
 //! those of the bin-picking camera (a PMD pico flexx).
 
+use parry3d::bounding_volume::{Aabb, BoundingVolume};
 use parry3d::math::{Mat3, Vec3};
 use parry3d::query::{Ray, RayCast};
+use parry3d::shape::Shape;
 use rand::Rng;
 
 use super::scene::Scene;
@@ -169,6 +171,14 @@ pub struct Hit {
 /// Casts every pixel's ray against the scene; row-major, `v * WIDTH + u`.
 pub fn cast(scene: &Scene, camera: &Camera) -> Vec<Hit> {
     let poses: Vec<_> = scene.parts.iter().map(|p| p.pose()).collect();
+    // A ray that misses a part's world box (loosened well above rounding) misses the
+    // part, or meets it no nearer than the box: it is skipped with the same result.
+    let boxes: Vec<Aabb> = scene
+        .parts
+        .iter()
+        .zip(&poses)
+        .map(|(p, pose)| p.model.mesh.compute_aabb(pose).loosened(1e-4))
+        .collect();
     let mut out = Vec::with_capacity(WIDTH * HEIGHT);
     for v in 0..HEIGHT {
         for u in 0..WIDTH {
@@ -194,7 +204,10 @@ pub fn cast(scene: &Scene, camera: &Camera) -> Vec<Hit> {
                     };
                 }
             }
-            for (i, (p, pose)) in scene.parts.iter().zip(&poses).enumerate() {
+            for (i, ((p, pose), aabb)) in scene.parts.iter().zip(&poses).zip(&boxes).enumerate() {
+                if aabb.cast_local_ray(&ray, best.depth, true).is_none() {
+                    continue;
+                }
                 if let Some(h) = p
                     .model
                     .mesh
