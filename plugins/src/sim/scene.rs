@@ -5,6 +5,7 @@
 
 use std::f32::consts::TAU;
 
+use parry3d::bounding_volume::Aabb;
 use parry3d::math::{Mat3, Pose, Rot3 as Quat, Vec3};
 use parry3d::query::{ShapeCastOptions, cast_shapes, contact};
 use parry3d::shape::{ConvexPolyhedron, Cuboid, Shape};
@@ -164,6 +165,16 @@ const QUERY_SCALE: f32 = 100.0;
 struct Collider {
     hulls: Vec<ConvexPolyhedron>,
     pose: Pose,
+    /// Each hull's bounding box at `pose`, query units.
+    boxes: Vec<Aabb>,
+}
+
+/// Distance between two boxes (0 when they overlap), in their units.
+fn box_gap(a: &Aabb, b: &Aabb) -> f32 {
+    (a.mins - b.maxs)
+        .max(b.mins - a.maxs)
+        .max(Vec3::ZERO)
+        .length()
 }
 
 impl Collider {
@@ -177,6 +188,7 @@ impl Collider {
         let mut c = Collider {
             hulls,
             pose: Pose::IDENTITY,
+            boxes: Vec::new(),
         };
         c.place(rotation, t);
         c
@@ -185,15 +197,18 @@ impl Collider {
     /// Moves the collider to (`rotation`, `t`) (metres).
     fn place(&mut self, rotation: Mat3, t: Vec3) {
         self.pose = Pose::from_parts(t * QUERY_SCALE, Quat::from_mat3(&rotation));
+        self.boxes = self
+            .hulls
+            .iter()
+            .map(|h| h.compute_aabb(&self.pose))
+            .collect();
     }
 
     /// Distance this part can fall before touching `other`, up to `max`, metres.
     fn fall_onto(&self, other: &Collider, max: f32) -> f32 {
         let mut best = max * QUERY_SCALE;
-        for h1 in &self.hulls {
-            let a = h1.compute_aabb(&self.pose);
-            for h2 in &other.hulls {
-                let b = h2.compute_aabb(&other.pose);
+        for (h1, a) in self.hulls.iter().zip(&self.boxes) {
+            for (h2, b) in other.hulls.iter().zip(&other.boxes) {
                 let overlap_xy = a.mins.x <= b.maxs.x
                     && b.mins.x <= a.maxs.x
                     && a.mins.y <= b.maxs.y
@@ -218,8 +233,13 @@ impl Collider {
         let (pa, pb) = (&self.pose, &other.pose);
         let prediction = prediction * QUERY_SCALE;
         let mut best = f32::MAX;
-        for h1 in &self.hulls {
-            for h2 in &other.hulls {
+        for (h1, a) in self.hulls.iter().zip(&self.boxes) {
+            for (h2, b) in other.hulls.iter().zip(&other.boxes) {
+                // Hulls whose boxes lie beyond `prediction` (with a margin far above
+                // GJK's error) report no contact: skipped, the result is the same.
+                if box_gap(a, b) > prediction + 0.01 {
+                    continue;
+                }
                 // Both orders: GJK/EPA may miss a deep overlap in one of them.
                 for c in [
                     contact(pa, h1, pb, h2, prediction),
@@ -268,6 +288,8 @@ pub fn generate(stacking: Stacking, rng: &mut impl Rng) -> Scene {
     );
     let mut parts: Vec<Placed> = Vec::with_capacity(count);
     let mut placed: Vec<Collider> = Vec::with_capacity(count);
+    // Top (world z) of each placed part's rotated mesh.
+    let mut tops: Vec<f32> = Vec::with_capacity(count);
     let mut attempts = 0;
     while parts.len() < count && attempts < 3000 {
         let model = mesh::sample(sample_class(rng), rng);
@@ -293,13 +315,7 @@ pub fn generate(stacking: Stacking, rng: &mut impl Rng) -> Scene {
             if !inside {
                 continue;
             }
-            let top = parts
-                .iter()
-                .map(|p| {
-                    let (_, h) = rotated_bounds(&p.model, p.rotation);
-                    h.z + p.translation.z
-                })
-                .fold(0.0f32, f32::max);
+            let top = tops.iter().copied().fold(0.0f32, f32::max);
             let start = top + 0.01 - blo.z;
             let mut t = Vec3::new(t_xy.x, t_xy.y, start);
             let mut fall = start + blo.z;
@@ -338,6 +354,7 @@ pub fn generate(stacking: Stacking, rng: &mut impl Rng) -> Scene {
             };
             let ok = placed.iter().all(|p| collider.separation(p, 0.05) >= need);
             if ok {
+                tops.push(bhi.z + candidate.translation.z);
                 parts.push(candidate);
                 placed.push(collider);
                 break;
