@@ -3,16 +3,19 @@
 //! Noise model (when enabled): range noise with sigma = 0.5 mm + 0.25 % of the range,
 //! growing at grazing incidence as `1 / sqrt(max(cos θ, 0.25))`; about 1 % of all
 //! pixels become "flying pixels" at depth edges, with a depth between the foreground
-//! and the background and no instance here (a simulator with the scene's geometry may
-//! label them, see [`Image::flying`]); 0.5 % of the pixels are dropped at random.
+//! and the background and no instance here (a simulator with the scene's geometry
+//! labels them by [`flying_owner`], see [`Image::label_flying`]); 0.5 % of the pixels
+//! are dropped at random.
 //! Optionally, pixels seen at an incidence angle beyond a limit return nothing (NaN),
 //! as a real sensor loses grazing returns.
 //!
 //! The image size and focal lengths come from [`Intrinsics`]; the constants below are
 //! those of the bin-picking camera (a PMD pico flexx).
 
+use parry3d::bounding_volume::{Aabb, BoundingVolume};
 use parry3d::math::{Mat3, Vec3};
 use parry3d::query::{Ray, RayCast};
+use parry3d::shape::Shape;
 use rand::Rng;
 
 use super::scene::Scene;
@@ -168,6 +171,14 @@ pub struct Hit {
 /// Casts every pixel's ray against the scene; row-major, `v * WIDTH + u`.
 pub fn cast(scene: &Scene, camera: &Camera) -> Vec<Hit> {
     let poses: Vec<_> = scene.parts.iter().map(|p| p.pose()).collect();
+    // A ray that misses a part's world box (loosened well above rounding) misses the
+    // part, or meets it no nearer than the box: it is skipped with the same result.
+    let boxes: Vec<Aabb> = scene
+        .parts
+        .iter()
+        .zip(&poses)
+        .map(|(p, pose)| p.model.mesh.compute_aabb(pose).loosened(1e-4))
+        .collect();
     let mut out = Vec::with_capacity(WIDTH * HEIGHT);
     for v in 0..HEIGHT {
         for u in 0..WIDTH {
@@ -193,7 +204,10 @@ pub fn cast(scene: &Scene, camera: &Camera) -> Vec<Hit> {
                     };
                 }
             }
-            for (i, (p, pose)) in scene.parts.iter().zip(&poses).enumerate() {
+            for (i, ((p, pose), aabb)) in scene.parts.iter().zip(&poses).zip(&boxes).enumerate() {
+                if aabb.cast_local_ray(&ray, best.depth, true).is_none() {
+                    continue;
+                }
                 if let Some(h) = p
                     .model
                     .mesh
@@ -221,6 +235,52 @@ pub struct Image {
     pub instance: Vec<i32>,
     /// The flying pixels that stayed valid: pixel index and depth before range noise.
     pub flying: Vec<(usize, f32)>,
+}
+
+/// A flying pixel lying within this distance of an object's surface (before range
+/// noise) is labelled with that object, metres.
+pub const FLYING_SNAP: f32 = 0.003;
+
+/// The ground-truth instance of a flying pixel, from the distances of its noise-free
+/// point to the scene's surfaces.
+///
+/// A flying pixel mixes two surfaces. Scored as segmentation, a return that lies on an
+/// object (within [`FLYING_SNAP`], nearer than any static surface such as a bin or a
+/// table) is that object's point, since any segmenter groups it there; one left
+/// floating between surfaces, or nearest a static surface, is background (-1).
+/// `statics` is the distance to the nearest static surface; `near(i, reach)` is the
+/// distance to object `i` (of `objects`), and may be `None` when it is `reach` or more.
+/// Ties go to the lower index.
+pub fn flying_owner(
+    statics: f32,
+    objects: usize,
+    mut near: impl FnMut(usize, f32) -> Option<f32>,
+) -> i32 {
+    let (mut reach, mut best) = (FLYING_SNAP.min(statics), -1);
+    for i in 0..objects {
+        if let Some(d) = near(i, reach)
+            && d < reach
+        {
+            (reach, best) = (d, i as i32);
+        }
+    }
+    best
+}
+
+impl Image {
+    /// Sets the instance of every flying pixel to `owner` of its noise-free world point,
+    /// for an image of a camera at `camera` with intrinsics `k`.
+    pub fn label_flying(
+        &mut self,
+        k: &Intrinsics,
+        camera: &Camera,
+        mut owner: impl FnMut(Vec3) -> i32,
+    ) {
+        for &(i, depth) in &self.flying {
+            let w = camera.to_world(k.ray(i % k.width, i / k.width) * depth);
+            self.instance[i] = owner(w);
+        }
+    }
 }
 
 /// Turns hits into points, applying the noise model when `rng` is given.
