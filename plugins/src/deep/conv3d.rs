@@ -1,4 +1,5 @@
-//! 3-D convolution for VoxNet (candle has none), two ways, both `(B, C, D, H, W)` in,
+//! 3-D convolution for VoxNet (candle has none), two ways, and its 3-D max pooling
+//! ([`max_pool3d`]). Convolution, both `(B, C, D, H, W)` in,
 //! `(C_out, C_in, k, k, k)` kernels, no padding:
 //!
 //! - [`conv3d_slices`]: candle's conv2d over depth slices: for each kernel depth `z`, the
@@ -183,6 +184,113 @@ pub fn conv3d_im2col(x: &Tensor, w: &Tensor, stride: usize) -> CResult<Tensor> {
         .reshape((b, co, od, oh, ow))
 }
 
+/// Max pooling of a `(B, C, D, H, W)` tensor over non-overlapping `k³` windows, giving
+/// `(B, C, D/k, H/k, W/k)` (trailing planes that fill no window are left out). The gradient
+/// flows to the first voxel (in z, y, x order) holding its window's maximum, once per
+/// window, as [`super::ops::MaxOverPoints`] does for PointNet. (candle's `max` passes it to
+/// every voxel equal to the maximum: in a VoxNet grid, mostly empty space, nearly every
+/// window is a tie, and that gradient is not the loss's.)
+#[derive(Clone, Copy, Debug)]
+pub struct MaxPool3d {
+    /// Window edge and stride.
+    pub k: usize,
+}
+
+impl MaxPool3d {
+    /// Input and output `(D, H, W)` and the number of `(batch, channel)` volumes.
+    fn dims(&self, dims: &[usize]) -> CResult<([usize; 3], [usize; 3], usize)> {
+        let &[b, c, d, h, w] = dims else {
+            bail!("max pool: expected (B, C, D, H, W), got {dims:?}");
+        };
+        let k = self.k;
+        if k == 0 || d < k || h < k || w < k {
+            bail!("max pool: window {k} does not fit {dims:?}");
+        }
+        Ok(([d, h, w], [d / k, h / k, w / k], b * c))
+    }
+
+    /// For every window of one volume, the index in the volume of its first maximum.
+    fn argmax(&self, vol: &[f32], [_, h, w]: [usize; 3], [od, oh, ow]: [usize; 3]) -> Vec<usize> {
+        let k = self.k;
+        let mut out = Vec::with_capacity(od * oh * ow);
+        for z in 0..od {
+            for y in 0..oh {
+                for x in 0..ow {
+                    let mut best = (z * k * h + y * k) * w + x * k;
+                    for dz in 0..k {
+                        for dy in 0..k {
+                            let row = ((z * k + dz) * h + y * k + dy) * w + x * k;
+                            for i in row..row + k {
+                                if vol[i] > vol[best] {
+                                    best = i;
+                                }
+                            }
+                        }
+                    }
+                    out.push(best);
+                }
+            }
+        }
+        out
+    }
+}
+
+impl CustomOp1 for MaxPool3d {
+    fn name(&self) -> &'static str {
+        "flow-max-pool3d"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> CResult<(CpuStorage, Shape)> {
+        let data = s.as_slice::<f32>()?;
+        let Some((a, e)) = l.contiguous_offsets() else {
+            bail!("max pool: contiguous input only");
+        };
+        let x = &data[a..e];
+        let (din, dout, volumes) = self.dims(l.dims())?;
+        let (n_in, n_out) = (
+            din.iter().product::<usize>(),
+            dout.iter().product::<usize>(),
+        );
+        let mut out = vec![0.0f32; volumes * n_out];
+        out.par_chunks_mut(n_out).enumerate().for_each(|(v, o)| {
+            let vol = &x[v * n_in..(v + 1) * n_in];
+            for (oi, i) in o.iter_mut().zip(self.argmax(vol, din, dout)) {
+                *oi = vol[i];
+            }
+        });
+        let mut shape = l.dims()[..2].to_vec();
+        shape.extend(dout);
+        Ok((CpuStorage::F32(out), Shape::from(shape)))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> CResult<Option<Tensor>> {
+        let (din, dout, volumes) = self.dims(arg.dims())?;
+        let (n_in, n_out) = (
+            din.iter().product::<usize>(),
+            dout.iter().product::<usize>(),
+        );
+        let dx = with_data(arg, |x| {
+            with_data(grad, |g| {
+                let mut dx = vec![0.0f32; volumes * n_in];
+                dx.par_chunks_mut(n_in).enumerate().for_each(|(v, d)| {
+                    let vol = &x[v * n_in..(v + 1) * n_in];
+                    let gv = &g[v * n_out..(v + 1) * n_out];
+                    for (&gi, i) in gv.iter().zip(self.argmax(vol, din, dout)) {
+                        d[i] = gi;
+                    }
+                });
+                dx
+            })
+        })??;
+        Ok(Some(Tensor::from_vec(dx, arg.shape(), arg.device())?))
+    }
+}
+
+/// `k³` max pooling of `(B, C, D, H, W)` with the gradient of [`MaxPool3d`].
+pub fn max_pool3d(x: &Tensor, k: usize) -> CResult<Tensor> {
+    x.contiguous()?.apply_op1(MaxPool3d { k })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -245,6 +353,112 @@ mod tests {
             .get(0)?
             .to_scalar::<f32>()?;
         assert!((got - s).abs() < 1e-4, "{got} {s}");
+        Ok(())
+    }
+
+    /// The backward pass of [`conv3d`] against central finite differences of
+    /// `L = Σ conv3d(x, w) ⊙ r` on a tiny input, for every input and kernel value, at both
+    /// strides. `L` is linear in each argument, so the differences are exact up to rounding.
+    #[test]
+    fn backward_matches_finite_differences() -> CResult<()> {
+        let dev = Device::Cpu;
+        let (xd, wd) = ((2, 2, 6, 5, 6), (3, 2, 3, 3, 3));
+        let xv = rand_vec(2 * 2 * 6 * 5 * 6, 11);
+        let wv = rand_vec(3 * 2 * 27, 12);
+        for stride in [1, 2] {
+            let out = conv3d(
+                &Tensor::from_slice(&xv, xd, &dev)?,
+                &Tensor::from_slice(&wv, wd, &dev)?,
+                stride,
+            )?;
+            let r = Tensor::from_vec(rand_vec(out.elem_count(), 13), out.shape(), &dev)?;
+            let loss = |xv: &[f32], wv: &[f32]| -> CResult<f64> {
+                let x = Tensor::from_slice(xv, xd, &dev)?;
+                let w = Tensor::from_slice(wv, wd, &dev)?;
+                let y = conv3d(&x, &w, stride)?.to_dtype(candle_core::DType::F64)?;
+                (y * r.to_dtype(candle_core::DType::F64)?)?
+                    .sum_all()?
+                    .to_scalar::<f64>()
+            };
+            let x = Var::from_slice(&xv, xd, &dev)?;
+            let w = Var::from_slice(&wv, wd, &dev)?;
+            let grads = (conv3d(&x, &w, stride)? * &r)?.sum_all()?.backward()?;
+            let eps = 0.25f32;
+            for (which, var) in [(0, &x), (1, &w)] {
+                let Some(g) = grads.get(var.as_tensor()) else {
+                    panic!("no gradient for argument {which}");
+                };
+                let g = g.flatten_all()?.to_vec1::<f32>()?;
+                let base = if which == 0 { &xv } else { &wv };
+                for (i, &gi) in g.iter().enumerate() {
+                    let (mut up, mut down) = (base.clone(), base.clone());
+                    up[i] += eps;
+                    down[i] -= eps;
+                    let (lu, ld) = if which == 0 {
+                        (loss(&up, &wv)?, loss(&down, &wv)?)
+                    } else {
+                        (loss(&xv, &up)?, loss(&xv, &down)?)
+                    };
+                    let fd = (lu - ld) / (2.0 * f64::from(eps));
+                    assert!(
+                        (fd - f64::from(gi)).abs() < 1e-3 * (1.0 + fd.abs()),
+                        "stride {stride}, argument {which}, value {i}: backward {gi}, finite differences {fd}"
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// [`max_pool3d`] agrees with candle's max over reshaped windows in the forward pass;
+    /// its gradient is that of the finite differences, also on a window of equal values,
+    /// where candle's `max` passes the gradient to all eight voxels.
+    #[test]
+    fn max_pool_passes_the_gradient_once_per_window() -> CResult<()> {
+        let dev = Device::Cpu;
+        let x = Var::from_vec(rand_vec(2 * 3 * 4 * 4 * 5, 21), (2, 3, 4, 4, 5), &dev)?;
+        let y = max_pool3d(&x, 2)?;
+        assert_eq!(y.dims(), &[2, 3, 2, 2, 2]);
+        let reference = x
+            .narrow(4, 0, 4)?
+            .reshape(vec![2, 3, 2, 2, 2, 2, 2, 2])?
+            .max(7)?
+            .max(5)?
+            .max(3)?;
+        let diff = (&y - &reference)?
+            .abs()?
+            .flatten_all()?
+            .max(0)?
+            .to_scalar::<f32>()?;
+        assert_eq!(diff, 0.0);
+        let r = Tensor::from_vec(rand_vec(y.elem_count(), 22), y.shape(), &dev)?;
+        let ours = (&y * &r)?.sum_all()?.backward()?;
+        let theirs = (&reference * &r)?.sum_all()?.backward()?;
+        let (Some(a), Some(b)) = (ours.get(x.as_tensor()), theirs.get(x.as_tensor())) else {
+            panic!("missing gradient");
+        };
+        // Without ties both route every window's gradient to its one maximum.
+        assert_eq!(
+            a.flatten_all()?.to_vec1::<f32>()?,
+            b.flatten_all()?.to_vec1::<f32>()?
+        );
+        // A constant volume: moving it by h moves every maximum by h, so dL/dx sums to the
+        // sum of r over the windows, once each.
+        let flat = Var::from_vec(vec![-0.5f32; 2 * 3 * 4 * 4 * 4], (2, 3, 4, 4, 4), &dev)?;
+        let g = (max_pool3d(&flat, 2)? * &r)?.sum_all()?.backward()?;
+        let Some(g) = g.get(flat.as_tensor()) else {
+            panic!("missing gradient");
+        };
+        let total = g.sum_all()?.to_scalar::<f32>()?;
+        let want = r.sum_all()?.to_scalar::<f32>()?;
+        assert!((total - want).abs() < 1e-4, "{total} vs {want}");
+        assert_eq!(
+            g.ne(0.0f32)?
+                .to_dtype(candle_core::DType::F32)?
+                .sum_all()?
+                .to_scalar::<f32>()?,
+            48.0
+        );
         Ok(())
     }
 
