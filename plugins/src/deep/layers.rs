@@ -43,6 +43,16 @@ impl Store {
         &self.params
     }
 
+    /// True when every trainable value is finite.
+    pub fn all_finite(&self) -> CResult<bool> {
+        for (_, v) in &self.params {
+            if !with_data(v.as_tensor(), |d| d.iter().all(|x| x.is_finite()))? {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
     /// Number of trainable values.
     pub fn count(&self) -> usize {
         self.params.iter().map(|(_, v)| v.elem_count()).sum()

@@ -387,6 +387,15 @@ pub fn fit(
             let grads = loss.backward().map_err(ce)?;
             let lr = cfg.learning_rate_at(state.samples);
             opt.step(store, &grads, lr).map_err(ce)?;
+            // candle's ReLU and max turn NaN into 0, so a network whose weights overflowed
+            // can still report a finite loss (about ln K: its output is the last bias).
+            if !store.all_finite().map_err(ce)? {
+                bar.finish_and_clear();
+                return Err(format!(
+                    "training diverged at epoch {epoch} (a weight is no longer finite); lower \
+                     learning_rate"
+                ));
+            }
             state.steps += 1;
             state.samples += idx.len() as u64;
         }
