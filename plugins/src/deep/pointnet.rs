@@ -679,8 +679,18 @@ pub(crate) mod tests {
             .collect()
     }
 
-    /// Frames of `per_frame` objects alternating between a line and a plane.
+    /// Frames of `per_frame` objects of 64 points alternating between a line and a plane.
     pub fn shape_frames(frames: usize, per_frame: usize, seed: u64) -> Vec<ShapeFrame> {
+        shape_frames_of(frames, per_frame, 64, seed)
+    }
+
+    /// [`shape_frames`] with `points_each` points per object.
+    pub fn shape_frames_of(
+        frames: usize,
+        per_frame: usize,
+        points_each: usize,
+        seed: u64,
+    ) -> Vec<ShapeFrame> {
         (0..frames)
             .map(|f| {
                 let mut r = flow_core::seed::rng(seed + f as u64);
@@ -691,8 +701,8 @@ pub(crate) mod tests {
                 for o in 0..per_frame {
                     let class = (o + f) % 2;
                     let start = points.len();
-                    points.extend(shape(class, 64, o as f32 * 0.5, &mut r));
-                    instance.extend(std::iter::repeat_n(o as i32, 64));
+                    points.extend(shape(class, points_each, o as f32 * 0.5, &mut r));
+                    instance.extend(std::iter::repeat_n(o as i32, points_each));
                     spans.push(start..points.len());
                     classes.push(class);
                 }

@@ -16,7 +16,7 @@ use rand::{Rng, RngCore};
 use serde::Serialize;
 use serde_json::{Value as Json, json};
 
-use super::conv3d::conv3d;
+use super::conv3d::{conv3d, max_pool3d};
 use super::layers::{Dense, Pass, Store, dropout, xavier};
 use super::net::{
     Architecture, DeepNode, LoopConfig, Network, OptimizerConfig, objects_in, objects_out,
@@ -284,11 +284,7 @@ impl VoxNet {
         let h = leaky(&bias(&conv3d(&h, self.w2.as_tensor(), 1)?, &self.b2)?)?;
         let (_, c, d, _, _) = h.dims5()?;
         let p = d / 2;
-        let h = h
-            .reshape(vec![b, c, p, 2, p, 2, p, 2])?
-            .max(7)?
-            .max(5)?
-            .max(3)?;
+        let h = max_pool3d(&h, 2)?;
         let h = dropout(&h.reshape((b, c * p * p * p))?, 0.7, pass, &mut rng)?;
         let h = dropout(&self.fc1.forward(&h)?.relu()?, 0.6, pass, &mut rng)?;
         self.fc2.forward(&h)
@@ -456,7 +452,8 @@ impl Plugin for VoxNetPlugin {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::deep::pointnet::tests::{shape_frames, train_and_test};
+    use crate::deep::net::{LoopConfig, RunOptions, Samples, fit};
+    use crate::deep::pointnet::tests::{shape, shape_frames_of, train_and_test};
 
     fn params(v: Json) -> VoxNetParams {
         serde_json::from_value(v).expect("params")
@@ -513,18 +510,59 @@ mod tests {
         assert_eq!(back, g);
     }
 
-    /// Slow in a debug build (32³ grids): run with `--release -- --ignored`. Known to fail
-    /// for now: on this tiny set the loss stays near ln 2 (gradients reach every layer;
-    /// the cause is not found yet).
+    /// Slow in a debug build (about a minute in release): run with `--release -- --ignored`.
+    /// The paper's step size: at 0.05 SGD diverges within two epochs (which
+    /// `diverged_weights_are_an_error` now reports). 512 points per object: 64 light about
+    /// 50 of the 32 768 voxels, and the dropout after conv1 on the constant response to the
+    /// empty (−1) space is then as strong as the object's own signal.
     #[test]
     #[ignore]
     fn learns_lines_from_planes() {
         let dir = tempfile::tempdir().expect("tmp");
-        let p = json!({"points": 64, "width": 0.25, "epochs": 20, "batch_size": 8,
-                       "learning_rate": 0.05, "model": "vox.safetensors"});
-        let train = shape_frames(6, 8, 20);
-        let test = shape_frames(2, 8, 600);
+        let p = json!({"points": 512, "width": 0.25, "epochs": 40, "batch_size": 8,
+                       "learning_rate": 0.001, "model": "vox.safetensors"});
+        let train = shape_frames_of(6, 8, 512, 20);
+        let test = shape_frames_of(2, 8, 512, 600);
         let (m, acc) = train_and_test(&VoxNetPlugin, p, dir.path(), &train, &test);
         assert!(acc >= 0.9, "accuracy {acc}, metrics {m:?}");
+    }
+
+    /// A step that overflows leaves NaN weights; candle's ReLU turns NaN into 0, so the
+    /// network then outputs its last bias and the loss reads a finite ln 2. The loop must
+    /// stop with an error, not train on and save the broken model (as it did with the old
+    /// step size 0.05 of `learns_lines_from_planes`, whose loss "stayed near ln 2").
+    #[test]
+    fn diverged_weights_are_an_error() -> CResult<()> {
+        let p = params(json!({"points": 64, "width": 0.05}));
+        let recipe = p.recipe();
+        let mut r = flow_core::seed::rng(3);
+        let mut data = Samples::default();
+        for c in [0, 1, 0, 1] {
+            let cloud = recipe.prepare(&shape(c, 64, 0.0, &mut r), &mut r);
+            data.clouds.push(cloud.expect("points"));
+            data.classes.push(c);
+        }
+        let cfg = LoopConfig {
+            epochs: 2,
+            batch_size: 4,
+            ..VoxNetArch::new(p.clone()).loop_config()
+        };
+        let run = RunOptions {
+            seed: 1,
+            ..Default::default()
+        };
+        let net = VoxNet::new(&p, 2, 1)?;
+        assert!(fit(&net, &data, &cfg, &run).is_ok());
+        // What an overflowing step leaves behind.
+        let w = &net.fc1.w;
+        let nan = Tensor::full(f32::NAN, w.shape(), &Device::Cpu)?;
+        w.set(&nan)?;
+        let x = net.grids(&[&data.clouds[0]], None)?;
+        let loss = net.batch_loss(&[&data.clouds[0]], &[0], 0, &mut flow_core::seed::rng(0))?;
+        assert!(loss.to_scalar::<f32>()?.is_finite(), "the NaN is hidden");
+        assert!(net.forward(&x, Pass::Eval, &mut r)?.to_vec2::<f32>()?[0][0].is_finite());
+        let err = fit(&net, &data, &cfg, &run).expect_err("diverged");
+        assert!(err.contains("diverged"), "{err}");
+        Ok(())
     }
 }
