@@ -524,6 +524,7 @@ mod tests {
         let train = shape_frames_of(6, 8, 512, 20);
         let test = shape_frames_of(2, 8, 512, 600);
         let (m, acc) = train_and_test(&VoxNetPlugin, p, dir.path(), &train, &test);
+        println!("accuracy {acc}, final loss {:?}", m.get("final_loss"));
         assert!(acc >= 0.9, "accuracy {acc}, metrics {m:?}");
     }
 
