@@ -32,7 +32,16 @@ pub struct BinpickParams {
     #[serde(default)]
     #[schemars(range(min = 1.0, max = 90.0))]
     pub grazing_limit_deg: Option<f64>,
+    /// Multipath bias at the bin's walls (0: off): light that bounces off a wall before
+    /// it returns lengthens the measured range of the points near it, by this much at the
+    /// wall, falling by a factor e every 2 cm from it (a few millimetres is typical).
+    #[serde(default)]
+    #[schemars(range(min = 0.0, max = 0.05), extend("unit" = "m"))]
+    pub multipath_m: f64,
 }
+
+/// Distance from a wall over which the multipath bias falls by a factor e, metres.
+pub const MULTIPATH_DECAY_M: f32 = 0.02;
 
 fn default_scenes() -> usize {
     30
@@ -54,6 +63,7 @@ impl Default for BinpickParams {
             seed: None,
             noise: default_noise(),
             grazing_limit_deg: None,
+            multipath_m: 0.0,
         }
     }
 }
@@ -153,14 +163,15 @@ pub fn render_scene_with(
     range_noise: bool,
 ) -> SourceFrame {
     let (scene, camera, _) = build_scene(params, index, seed);
-    let hits = tof::cast(&scene, &camera);
+    let mut hits = tof::cast(&scene, &camera);
+    let k = tof::Intrinsics::PICO_FLEXX;
+    add_multipath(&mut hits, &k, &camera, params.multipath_m as f32);
     let mut noise_rng = rng(effective_seed(params, index, seed) ^ 0x6E01_5E5E_ED00_0001);
     let model = tof::SensorModel {
         grazing_limit_deg: params.grazing_limit_deg.map(|g| g as f32),
         range_noise,
         ..tof::SensorModel::default()
     };
-    let k = tof::Intrinsics::PICO_FLEXX;
     let mut image = tof::expose_with(&hits, &k, &model, params.noise.then_some(&mut noise_rng));
     let poses: Vec<Pose> = scene.parts.iter().map(|p| p.pose()).collect();
     image.label_flying(&k, &camera, |w| flying_instance(&scene, &poses, w));
@@ -209,6 +220,32 @@ pub fn render_scene_with(
             class: Some(class),
             objects,
         }),
+    }
+}
+
+/// Lengthens the range of every hit inside the bin, below its rim, by
+/// `bias · exp(−d / MULTIPATH_DECAY_M)`, `d` its distance to the nearest wall.
+fn add_multipath(hits: &mut [tof::Hit], k: &tof::Intrinsics, camera: &Camera, bias: f32) {
+    if bias <= 0.0 {
+        return;
+    }
+    let [ix, iy, rim] = [
+        scene::BIN_INNER[0] / 2.0,
+        scene::BIN_INNER[1] / 2.0,
+        scene::BIN_INNER[2],
+    ];
+    for (i, h) in hits.iter_mut().enumerate() {
+        if !h.depth.is_finite() || h.depth >= tof::ROOM_DEPTH {
+            continue;
+        }
+        let ray = k.ray(i % k.width, i / k.width);
+        let w = camera.to_world(ray * h.depth);
+        let wall = (ix - w.x.abs()).min(iy - w.y.abs());
+        if wall < 0.0 || w.z > rim {
+            continue;
+        }
+        // A longer range along the same ray: depth grows by the bias over the ray's length.
+        h.depth += bias * (-wall / MULTIPATH_DECAY_M).exp() / ray.length();
     }
 }
 

@@ -14,7 +14,7 @@ fn params(stacking: Stacking, noise: bool) -> BinpickParams {
         stacking,
         seed: None,
         noise,
-        grazing_limit_deg: None,
+        ..BinpickParams::default()
     }
 }
 
@@ -380,4 +380,56 @@ fn grazing_limit_invalidates_steep_pixels() {
     };
     let (all, limited) = (nan(None), nan(Some(60.0)));
     assert!(limited > all, "{limited} vs {all}");
+}
+
+#[test]
+fn multipath_lengthens_ranges_near_the_walls_only() {
+    let base = BinpickParams {
+        scenes: 2,
+        noise: false,
+        ..BinpickParams::default()
+    };
+    let with = BinpickParams {
+        multipath_m: 0.005,
+        ..base.clone()
+    };
+    for scene in 0..2 {
+        let a = render_scene(&base, scene, 9).cloud;
+        let b = render_scene(&with, scene, 9).cloud;
+        let range = |p: &[f32; 3]| Vec3::from(*p).length();
+        let mut longest = 0.0f32;
+        for (p, q) in a.points.iter().zip(&b.points) {
+            if !(flow_core::cloud::is_finite(p) && flow_core::cloud::is_finite(q)) {
+                assert_eq!(p[0].is_finite(), q[0].is_finite(), "same pixels valid");
+                continue;
+            }
+            let more = range(q) - range(p);
+            assert!((-1e-5..=0.005 + 1e-5).contains(&more), "{more}");
+            // Along the same ray.
+            let cross = Vec3::from(*p).cross(Vec3::from(*q)).length() / (range(p) * range(q));
+            assert!(cross < 1e-5);
+            longest = longest.max(more);
+        }
+        assert!(longest > 0.004, "points at the walls: {longest}");
+        // The image centre sees the floor about 10 cm from the nearest wall.
+        let c = tof::WIDTH * (tof::HEIGHT / 2) + tof::WIDTH / 2;
+        let (p, q) = (a.points[c], b.points[c]);
+        if flow_core::cloud::is_finite(&p) {
+            assert!(range(&q) - range(&p) < 2e-4, "{:?} {:?}", p, q);
+        }
+    }
+    assert_eq!(
+        render_scene(&base, 0, 9).cloud.points,
+        render_scene(
+            &BinpickParams {
+                multipath_m: 0.0,
+                ..base.clone()
+            },
+            0,
+            9
+        )
+        .cloud
+        .points,
+        "off by default"
+    );
 }
