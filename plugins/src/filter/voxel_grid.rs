@@ -5,6 +5,7 @@
 //! are 64-bit, so a small leaf on a large extent never silently returns the input.
 
 use flow_core::prelude::*;
+use rayon::prelude::*;
 
 /// Parameters of `filter.voxel_grid`.
 #[derive(Deserialize, JsonSchema)]
@@ -100,16 +101,7 @@ fn layout(points: &[[f32; 3]], leaf: f64) -> Result<Option<Layout>, String> {
         ));
     }
     let inv = 1.0f32 / leaf as f32;
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    let mut finite = 0usize;
-    for p in points.iter().filter(|p| flow_core::cloud::is_finite(p)) {
-        finite += 1;
-        for a in 0..3 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
+    let (lo, hi, finite) = bounds(points);
     if finite == 0 {
         return Ok(None);
     }
@@ -148,7 +140,7 @@ fn layout(points: &[[f32; 3]], leaf: f64) -> Result<Option<Layout>, String> {
     }
     Ok(Some(Layout {
         inv,
-        min_i: min_b.map(|v| v as i64),
+        min_f: min_b.map(f64::from),
         dx: dims[0] as u64,
         dxy: (dims[0] * dims[1]) as u64,
         voxels: voxels as u64,
@@ -159,7 +151,8 @@ fn layout(points: &[[f32; 3]], leaf: f64) -> Result<Option<Layout>, String> {
 /// The voxel grid of a cloud: `key(p) = i + j·dx + k·dxy`, keys below `voxels`.
 struct Layout {
     inv: f32,
-    min_i: [i64; 3],
+    /// The lowest voxel coordinate per axis, `floor(lo · inv)`.
+    min_f: [f64; 3],
     dx: u64,
     dxy: u64,
     voxels: u64,
@@ -169,27 +162,69 @@ struct Layout {
 impl Layout {
     #[inline]
     fn key(&self, p: &[f32; 3]) -> u64 {
-        let i = ((p[0] * self.inv).floor() as i64 - self.min_i[0]) as u64;
-        let j = ((p[1] * self.inv).floor() as i64 - self.min_i[1]) as u64;
-        let k = ((p[2] * self.inv).floor() as i64 - self.min_i[2]) as u64;
+        // `p · inv ≥ min` (the product is monotonic), and the difference is exact in f64
+        // (24-bit operands below 2^24), so truncating it is PCL's `floor(p · inv) − min`:
+        // a libm call fewer per axis than `f32::floor` on baseline x86-64.
+        let i = (f64::from(p[0] * self.inv) - self.min_f[0]) as i64 as u64;
+        let j = (f64::from(p[1] * self.inv) - self.min_f[1]) as i64 as u64;
+        let k = (f64::from(p[2] * self.inv) - self.min_f[2]) as i64 as u64;
         i + j * self.dx + k * self.dxy
     }
 }
 
+/// Points per chunk of the parallel bounds pass.
+const CHUNK: usize = 1 << 16;
+
+/// The bounds of the finite points and their count, over fixed chunks in parallel (min and
+/// max are exact: the split changes nothing).
+fn bounds(points: &[[f32; 3]]) -> ([f32; 3], [f32; 3], usize) {
+    let chunk = |c: &[[f32; 3]]| {
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        let mut n = 0usize;
+        for p in c {
+            let ok = flow_core::cloud::is_finite(p);
+            n += usize::from(ok);
+            for a in 0..3 {
+                // Branch-free: a non-finite point offers ±∞, which changes no bound.
+                let v = if ok { p[a] } else { f32::INFINITY };
+                lo[a] = if v < lo[a] { v } else { lo[a] };
+                let v = if ok { p[a] } else { f32::NEG_INFINITY };
+                hi[a] = if v > hi[a] { v } else { hi[a] };
+            }
+        }
+        (lo, hi, n)
+    };
+    type Bounds = ([f32; 3], [f32; 3], usize);
+    let merge = |(l0, h0, n0): Bounds, (l1, h1, n1): Bounds| {
+        (
+            [0, 1, 2].map(|a| l0[a].min(l1[a])),
+            [0, 1, 2].map(|a| h0[a].max(h1[a])),
+            n0 + n1,
+        )
+    };
+    let empty = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3], 0);
+    points.par_chunks(CHUNK).map(chunk).reduce(|| empty, merge)
+}
+
 /// Positions only, on a grid of at most `max(n, 2^16)` voxels: sums per voxel in one
-/// pass (in index order, as the sorted path adds them), then centroids in voxel order.
+/// pass, in index order (as the sorted path adds them), then centroids in voxel order.
+///
+/// One thread: splitting the pass by buckets of voxels (keys and counts per chunk, indices
+/// scattered into buckets, each bucket summed in a cache-sized array; the same bits) was
+/// measured slower on 2 threads than this pass on one (5.6 against 3.8 ms on 1 M points).
 fn centroids_direct(points: &[[f32; 3]], l: &Layout, min_points: usize) -> Vec<[f32; 3]> {
     let mut acc = vec![([0.0f64; 3], 0u32); l.voxels as usize];
     for p in points.iter().filter(|p| flow_core::cloud::is_finite(p)) {
-        let (s, n) = &mut acc[l.key(p) as usize];
-        s[0] += p[0] as f64;
-        s[1] += p[1] as f64;
-        s[2] += p[2] as f64;
-        *n += 1;
+        let (s, c) = &mut acc[l.key(p) as usize];
+        s[0] += f64::from(p[0]);
+        s[1] += f64::from(p[1]);
+        s[2] += f64::from(p[2]);
+        *c += 1;
     }
     acc.iter()
-        .filter(|(_, n)| *n as usize >= min_points.max(1))
-        .map(|(s, n)| s.map(|x| (x / *n as f64) as f32))
+        .filter(|(_, c)| *c as usize >= min_points.max(1))
+        .map(|(s, c)| s.map(|x| (x / f64::from(*c)) as f32))
         .collect()
 }
 
@@ -464,6 +499,36 @@ mod tests {
         assert!(v.check_consistent().is_ok());
         assert_eq!(voxel_grid(&c, 1.0, 3, true).unwrap().len(), 0);
         assert_eq!(voxel_grid(&c, 1.0, 0, false).unwrap().intensity, None);
+    }
+
+    #[test]
+    fn the_same_bits_on_any_thread_count() {
+        // 300,000 points (several chunks of the parallel bounds), NaNs interspersed.
+        let pts: Vec<[f32; 3]> = (0..300_000u32)
+            .map(|i| {
+                if i % 97 == 0 {
+                    return [f32::NAN, 0.0, 0.0];
+                }
+                let t = i as f32 * 0.001;
+                [
+                    t.sin() * 0.3,
+                    (t * 1.7).cos() * 0.2 - 0.05,
+                    (t * 0.3).sin() * 0.1,
+                ]
+            })
+            .collect();
+        let c = PointCloud::from_points(pts);
+        let run = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| voxel_grid(&c, 0.002, 0, true).unwrap().points)
+        };
+        let one = run(1);
+        assert!(one.len() > 1000);
+        assert_eq!(run(2), one);
+        assert_eq!(run(3), one);
     }
 
     #[test]
