@@ -77,7 +77,7 @@ fn bench(c: &mut Criterion) {
     });
     g.bench_function("dbscan_auto_eps_min40_bin_scene_nofloor", |b| {
         b.iter(|| {
-            let index = SpatialIndex::new(black_box(&nofloor.points));
+            let index = SpatialIndex::for_knn(black_box(&nofloor.points), 40);
             auto_eps(&index, &nofloor.points, 40)
         })
     });

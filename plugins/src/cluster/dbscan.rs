@@ -10,7 +10,7 @@
 use flow_core::prelude::*;
 use rayon::prelude::*;
 
-use crate::geom::{self, SpatialIndex};
+use crate::geom::{self, Cells, SpatialIndex, squared_distance};
 
 /// What happens to border points (non-core points within `eps_m` of a core point).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, JsonSchema)]
@@ -105,7 +105,11 @@ impl Node for DbscanNode {
         let p = &self.0;
         let cloud = inputs.cloud("cloud")?;
         let pts = &cloud.points;
-        let tree = SpatialIndex::new(pts);
+        // `auto` asks each sampled point for its `min_points` nearest.
+        let tree = match p.eps_m {
+            Eps::Metres(_) => SpatialIndex::new(pts),
+            Eps::Auto(_) => SpatialIndex::for_knn(pts, p.min_points),
+        };
         let (eps, auto) = match p.eps_m {
             Eps::Metres(e) => (Some(e), false),
             Eps::Auto(_) => (auto_eps(&tree, pts, p.min_points), true),
@@ -115,8 +119,13 @@ impl Node for DbscanNode {
             return Ok(super::outputs(cloud, Vec::new()).note("eps_m", 0.0));
         };
         let spacing = super::check_scale(ctx.node_id, &tree, pts, "eps_m", eps, &self.1);
-        let index = tree.with_radius_grid(pts, eps);
-        let labels = dbscan_indexed(&index, pts, eps, p.min_points, p.border);
+        let labels = match grid_cells(pts, tree.indices(), eps) {
+            Some(cells) => dbscan_cells(&cells, pts.len(), eps, p.min_points, p.border),
+            None => {
+                let index = tree.with_radius_grid(pts, eps);
+                dbscan_expand(&index, pts, eps, p.min_points, p.border)
+            }
+        };
         let mut out = super::outputs(cloud, group_labels(&labels));
         if let Some(s) = spacing {
             out = out.note("spacing_m", s);
@@ -179,12 +188,206 @@ fn knee(d: &[f64]) -> Option<f64> {
 /// for noise and for non-finite points. Identical to Open3D's `cluster_dbscan(eps,
 /// min_points)` with `Border::First`.
 pub fn dbscan(points: &[[f32; 3]], eps: f64, min_points: usize, border: Border) -> Vec<i32> {
-    let index = SpatialIndex::for_radius(points, eps);
-    dbscan_indexed(&index, points, eps, min_points, border)
+    let valid: Vec<usize> = (0..points.len())
+        .filter(|&i| flow_core::cloud::is_finite(&points[i]))
+        .collect();
+    match grid_cells(points, &valid, eps) {
+        Some(cells) => dbscan_cells(&cells, points.len(), eps, min_points, border),
+        None => dbscan_expand(
+            &SpatialIndex::for_radius(points, eps),
+            points,
+            eps,
+            min_points,
+            border,
+        ),
+    }
 }
 
 /// [`dbscan`] over an index already built on the finite points of `points`.
 pub fn dbscan_indexed(
+    index: &SpatialIndex,
+    points: &[[f32; 3]],
+    eps: f64,
+    min_points: usize,
+    border: Border,
+) -> Vec<i32> {
+    match grid_cells(points, index.indices(), eps) {
+        Some(cells) => dbscan_cells(&cells, points.len(), eps, min_points, border),
+        None => dbscan_expand(index, points, eps, min_points, border),
+    }
+}
+
+/// Cells of side `eps / √3` (a hair less), so any two points of one cell are strictly
+/// closer than `eps`; `None` where the grid would be too sparse (then DBSCAN expands
+/// point by point).
+fn grid_cells(points: &[[f32; 3]], valid: &[usize], eps: f64) -> Option<Cells> {
+    if !(eps.is_finite() && eps > 0.0) {
+        return None;
+    }
+    Cells::new(points, valid, eps / 3f64.sqrt() * (1.0 - 1e-6))
+}
+
+/// Cells, on each axis, within which a point closer than `eps` can lie (side `eps / √3`).
+const REACH: usize = 2;
+
+/// DBSCAN on cells of side `eps / √3` (Gunawan's grid DBSCAN), with the labels of the
+/// point-by-point expansion ([`dbscan_expand`]) and so of Open3D:
+/// - a point is core when at least `min_points` points lie within `eps` (its own cell's
+///   points all do, so dense cells count for free); in parallel;
+/// - the core points of one cell are one cluster; two cells' clusters join when some core
+///   pair between them is closer than `eps` (union–find over cells, each pair of
+///   neighbouring cells tested at most once and only while they are apart);
+/// - clusters are numbered in order of their lowest core index, as the expansion seeds
+///   them;
+/// - a border point takes the lowest-numbered cluster with a core point within `eps`: the
+///   expansion grows clusters one after another, so that cluster reaches it first.
+///
+/// Each core point is visited a few times in place of a full neighbourhood query each.
+fn dbscan_cells(cells: &Cells, n: usize, eps: f64, min_points: usize, border: Border) -> Vec<i32> {
+    let eps2 = eps * eps;
+    let ncells = cells.len();
+    // Core flags in sorted order (cell after cell).
+    let core: Vec<bool> = (0..ncells)
+        .into_par_iter()
+        .flat_map_iter(|c| {
+            let (pts, _) = cells.cell(c);
+            let own = pts.len();
+            let at = cells.coords(c);
+            pts.iter().map(move |p| {
+                let mut count = own;
+                if count >= min_points {
+                    return true;
+                }
+                cells.for_each_cell_near(at, REACH, |k| {
+                    if k == c || count >= min_points {
+                        return;
+                    }
+                    for q in cells.cell(k).0 {
+                        if squared_distance(p, q) < eps2 {
+                            count += 1;
+                        }
+                    }
+                });
+                count >= min_points
+            })
+        })
+        .collect();
+    // The core points of each cell, in their own sorted arrays.
+    let mut core_start = Vec::with_capacity(ncells + 1);
+    let mut core_pts: Vec<[f64; 3]> = Vec::new();
+    core_start.push(0u32);
+    for c in 0..ncells {
+        let (pts, _) = cells.cell(c);
+        let r = cells.range(c);
+        core_pts.extend(
+            pts.iter()
+                .zip(&core[r])
+                .filter(|(_, k)| **k)
+                .map(|(p, _)| *p),
+        );
+        core_start.push(core_pts.len() as u32);
+    }
+    let core_of = |c: usize| &core_pts[core_start[c] as usize..core_start[c + 1] as usize];
+    let close = |a: &[[f64; 3]], b: &[[f64; 3]]| {
+        a.iter()
+            .any(|p| b.iter().any(|q| squared_distance(p, q) < eps2))
+    };
+    // Union–find over the cells holding core points.
+    let mut parent: Vec<u32> = (0..ncells as u32).collect();
+    fn find(parent: &mut [u32], mut x: u32) -> u32 {
+        while parent[x as usize] != x {
+            let up = parent[parent[x as usize] as usize];
+            parent[x as usize] = up;
+            x = up;
+        }
+        x
+    }
+    for c in 0..ncells {
+        let mine = core_of(c);
+        if mine.is_empty() {
+            continue;
+        }
+        cells.for_each_cell_near(cells.coords(c), REACH, |k| {
+            if k <= c || core_of(k).is_empty() {
+                return;
+            }
+            let (a, b) = (find(&mut parent, c as u32), find(&mut parent, k as u32));
+            if a != b && close(mine, core_of(k)) {
+                parent[a.max(b) as usize] = a.min(b);
+            }
+        });
+    }
+    // Clusters numbered by their lowest core index; each cell's cluster.
+    let ids = cells.sorted_ids();
+    let mut root_of = vec![u32::MAX; n];
+    for c in 0..ncells {
+        if !core_of(c).is_empty() {
+            let r = find(&mut parent, c as u32);
+            for s in cells.range(c) {
+                if core[s] {
+                    root_of[ids[s]] = r;
+                }
+            }
+        }
+    }
+    let mut number = vec![-1i32; ncells];
+    let mut labels = vec![-1i32; n];
+    let mut next = 0;
+    for (i, &r) in root_of.iter().enumerate() {
+        if r != u32::MAX {
+            if number[r as usize] < 0 {
+                number[r as usize] = next;
+                next += 1;
+            }
+            labels[i] = number[r as usize];
+        }
+    }
+    if border == Border::Exclude {
+        return labels;
+    }
+    let cell_label: Vec<i32> = (0..ncells)
+        .map(|c| {
+            if core_of(c).is_empty() {
+                -1
+            } else {
+                number[find(&mut parent, c as u32) as usize]
+            }
+        })
+        .collect();
+    // Border points: the lowest cluster with a core point within eps, in parallel.
+    let found: Vec<(usize, i32)> = (0..ncells)
+        .into_par_iter()
+        .flat_map_iter(|c| {
+            let (pts, cids) = cells.cell(c);
+            let r = cells.range(c);
+            let at = cells.coords(c);
+            let core = &core[r];
+            let cell_label = &cell_label;
+            pts.iter()
+                .zip(cids)
+                .zip(core)
+                .filter(|(_, k)| !**k)
+                .filter_map(move |((p, &id), _)| {
+                    let mut best = i32::MAX;
+                    cells.for_each_cell_near(at, REACH, |k| {
+                        let l = cell_label[k];
+                        if l >= 0 && l < best && close(std::slice::from_ref(p), core_of(k)) {
+                            best = l;
+                        }
+                    });
+                    (best != i32::MAX).then_some((id, best))
+                })
+        })
+        .collect();
+    for (id, l) in found {
+        labels[id] = l;
+    }
+    labels
+}
+
+/// DBSCAN by expanding each cluster point by point from its seed (the textbook algorithm,
+/// as Open3D runs it), for clouds too sparse for [`dbscan_cells`]' grid.
+fn dbscan_expand(
     index: &SpatialIndex,
     points: &[[f32; 3]],
     eps: f64,
@@ -298,6 +501,52 @@ mod tests {
         assert_eq!(l, vec![0, 0, 0, 0, 1, 1, 1]);
         let l = dbscan(&pts, 0.0105, 4, Border::Exclude);
         assert_eq!(l, vec![-1, -1, 0, -1, 1, -1, -1]);
+    }
+
+    #[test]
+    fn the_grid_gives_the_labels_of_the_expansion() {
+        // Random blobs, sheets, lines and noise; several eps and min_points.
+        let mut state = 99u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for case in 0..40 {
+            let mut pts = Vec::new();
+            for _ in 0..(1 + case % 6) {
+                let c = [next() * 0.1, next() * 0.1, next() * 0.03];
+                let (r, n) = (0.002 + next() * 0.02, 20 + (next() * 400.0) as usize);
+                for _ in 0..n {
+                    pts.push([
+                        c[0] + (next() - 0.5) * r,
+                        c[1] + (next() - 0.5) * r,
+                        c[2] + (next() - 0.5) * r * (case % 3) as f32,
+                    ]);
+                }
+            }
+            for _ in 0..(case * 5) {
+                pts.push([next() * 0.1, next() * 0.1, next() * 0.03]);
+            }
+            // A line of points eps apart (at 8 mm): distances a rounding away from eps.
+            pts.extend((0..12).map(|i| [i as f32 * 0.008, 0.05, 0.0]));
+            pts.push([f32::NAN; 3]);
+            let valid: Vec<usize> = (0..pts.len())
+                .filter(|&i| flow_core::cloud::is_finite(&pts[i]))
+                .collect();
+            for eps in [0.006, 0.008, 0.013] {
+                let cells = grid_cells(&pts, &valid, eps).unwrap();
+                let index = SpatialIndex::for_radius(&pts, eps);
+                for min_points in [1, 3, 8, 25] {
+                    for border in [Border::First, Border::Exclude] {
+                        let want = dbscan_expand(&index, &pts, eps, min_points, border);
+                        let got = dbscan_cells(&cells, pts.len(), eps, min_points, border);
+                        assert_eq!(got, want, "case {case} eps {eps} min {min_points}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

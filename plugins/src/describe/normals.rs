@@ -8,7 +8,7 @@ use flow_core::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
 
-use crate::geom::{Neighbour, SpatialIndex, mean_and_covariance, sorted_eigen};
+use crate::geom::{Neighbour, SpatialIndex, mean_and_covariance, smallest_eigen, sorted_eigen};
 
 /// Which way normals are flipped after PCA (the eigenvector's sign is arbitrary).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, JsonSchema)]
@@ -106,7 +106,12 @@ pub fn estimate_normals(
     orient: Orient,
     viewpoint: [f32; 3],
 ) -> NormalsResult {
-    let index = SpatialIndex::new(points);
+    let index = match nb {
+        Neighbourhood::Knn(k) | Neighbourhood::Hybrid { max: k, .. } => {
+            SpatialIndex::for_knn(points, k)
+        }
+        Neighbourhood::Radius(r) => SpatialIndex::for_radius(points, r),
+    };
     let per_point: Vec<([f32; 3], f32)> = (0..points.len())
         .into_par_iter()
         .map_init(
@@ -118,13 +123,13 @@ pub fn estimate_normals(
                 }
                 match nb {
                     Neighbourhood::Knn(k) => {
-                        index.nearest(p, k, knn);
+                        index.nearest_set(p, k, knn);
                         idx.clear();
                         idx.extend(knn.iter().map(|n| n.index));
                     }
                     Neighbourhood::Radius(r) => index.within(p, r, idx),
                     Neighbourhood::Hybrid { radius_m, max } => {
-                        index.nearest(p, max, knn);
+                        index.nearest_set(p, max, knn);
                         idx.clear();
                         idx.extend(
                             knn.iter()
@@ -165,12 +170,13 @@ fn point_normal(
     if !trace.is_finite() || trace <= 0.0 {
         return INVALID;
     }
-    let (values, vectors) = sorted_eigen(&cov);
-    let mut n = [
-        vectors[(0, 0)] as f32,
-        vectors[(1, 0)] as f32,
-        vectors[(2, 0)] as f32,
-    ];
+    // PCL's closed form; where it has no unique answer (a line, a ball), the iterative
+    // solver's pick, as before.
+    let (value, v) = smallest_eigen(&cov).unwrap_or_else(|| {
+        let (values, vectors) = sorted_eigen(&cov);
+        (values[0], vectors.column(0).into_owned())
+    });
+    let mut n = [v[0] as f32, v[1] as f32, v[2] as f32];
     if !flow_core::cloud::is_finite(&n) {
         return INVALID;
     }
@@ -185,7 +191,7 @@ fn point_normal(
     if flip {
         n = n.map(|v| -v);
     }
-    (n, (values[0] / trace).abs() as f32)
+    (n, (value / trace).abs() as f32)
 }
 
 /// The `describe.normals` plugin.

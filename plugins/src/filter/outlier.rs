@@ -85,7 +85,7 @@ pub fn statistical_outlier(
     std_mul: f64,
     negative: bool,
 ) -> Vec<usize> {
-    let index = SpatialIndex::new(points);
+    let index = SpatialIndex::for_knn(points, mean_k + 1);
     let valid = index.indices();
     // Mean distances stored as f32, as PCL stores them.
     let dists: Vec<f32> = valid

@@ -7,6 +7,11 @@ use kiddo::SquaredEuclidean;
 use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
+mod cells;
+mod eigen33;
+pub use cells::Cells;
+pub use eigen33::smallest_eigen;
+
 /// Points per k-d tree leaf.
 const BUCKET: usize = 32;
 
@@ -20,6 +25,8 @@ pub struct SpatialIndex {
     tree: Option<ImmutableKdTree<f64, u64, 3, BUCKET>>,
     indices: Vec<usize>,
     grid: Option<Grid>,
+    /// Cells sized for k-nearest queries ([`SpatialIndex::for_knn`]).
+    knn: Option<Cells>,
 }
 
 /// A dense uniform grid that answers radius queries up to its cell size by scanning the
@@ -27,109 +34,25 @@ pub struct SpatialIndex {
 struct Grid {
     /// Largest radius served.
     radius: f64,
-    inv: f64,
-    origin: [i64; 3],
-    dims: [usize; 3],
-    /// Start of each cell in `pts`, plus the end (cell key `x + y·dx + z·dx·dy`).
-    starts: Vec<u32>,
-    /// Points sorted by cell.
-    pts: Vec<[f64; 3]>,
-    /// Cloud index of each sorted point.
-    ids: Vec<usize>,
+    cells: Cells,
 }
 
 impl Grid {
     /// A grid for radii up to `radius`; `None` when the grid would be too sparse to pay.
     fn new(points: &[[f32; 3]], indices: &[usize], radius: f64) -> Option<Grid> {
-        if indices.is_empty()
-            || !(radius.is_finite() && radius > 0.0)
-            || indices.len() > u32::MAX as usize
-        {
+        if !(radius.is_finite() && radius > 0.0) {
             return None;
         }
         // A hair larger, so rounding in `p / cell` never hides a neighbour one cell away.
-        let cell = radius * (1.0 + 1e-9);
-        let inv = 1.0 / cell;
-        let c = |p: &[f32; 3], a: usize| (p[a] as f64 * inv).floor();
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for &i in indices {
-            for a in 0..3 {
-                let v = c(&points[i], a);
-                lo[a] = lo[a].min(v);
-                hi[a] = hi[a].max(v);
-            }
-        }
-        let limit = (4 * indices.len()).max(1 << 16) as f64;
-        let span: Vec<f64> = (0..3).map(|a| hi[a] - lo[a] + 1.0).collect();
-        if !(span.iter().all(|s| s.is_finite()) && span[0] * span[1] * span[2] <= limit) {
-            return None;
-        }
-        let dims = [span[0] as usize, span[1] as usize, span[2] as usize];
-        let origin = lo.map(|v| v as i64);
-        let key = |p: &[f32; 3]| {
-            let x = (c(p, 0) as i64 - origin[0]) as usize;
-            let y = (c(p, 1) as i64 - origin[1]) as usize;
-            let z = (c(p, 2) as i64 - origin[2]) as usize;
-            x + dims[0] * (y + dims[1] * z)
-        };
-        let cells = dims[0] * dims[1] * dims[2];
-        let mut starts = vec![0u32; cells + 1];
-        let keys: Vec<usize> = indices.iter().map(|&i| key(&points[i])).collect();
-        for &k in &keys {
-            starts[k + 1] += 1;
-        }
-        for k in 0..cells {
-            starts[k + 1] += starts[k];
-        }
-        let mut fill = starts.clone();
-        let mut pts = vec![[0.0; 3]; indices.len()];
-        let mut ids = vec![0; indices.len()];
-        for (&i, &k) in indices.iter().zip(&keys) {
-            let s = fill[k] as usize;
-            fill[k] += 1;
-            pts[s] = to_f64(&points[i]);
-            ids[s] = i;
-        }
-        Some(Grid {
-            radius,
-            inv,
-            origin,
-            dims,
-            starts,
-            pts,
-            ids,
-        })
+        let cells = Cells::new(points, indices, radius * (1.0 + 1e-9))?;
+        Some(Grid { radius, cells })
     }
 
     /// Calls `f` with every point of the 3 × 3 × 3 cells around `q` and its cloud index,
     /// until `f` returns false. Every point within [`Grid::radius`] of `q` is among them.
     #[inline]
-    fn for_each_near(&self, q: &[f64; 3], mut f: impl FnMut(&[f64; 3], usize) -> bool) {
-        let d = self.dims.map(|v| v as i64);
-        let span = |a: usize| {
-            let c = ((q[a] * self.inv).floor() as i64).saturating_sub(self.origin[a]);
-            (
-                c.saturating_sub(1).max(0),
-                c.saturating_add(1).min(d[a] - 1),
-            )
-        };
-        let ((x0, x1), (y0, y1), (z0, z1)) = (span(0), span(1), span(2));
-        if x0 > x1 {
-            return;
-        }
-        for z in z0..=z1 {
-            for y in y0..=y1 {
-                let row = (y + d[1] * z) * d[0];
-                let s = self.starts[(row + x0) as usize] as usize;
-                let e = self.starts[(row + x1) as usize + 1] as usize;
-                for (p, &id) in self.pts[s..e].iter().zip(&self.ids[s..e]) {
-                    if !f(p, id) {
-                        return;
-                    }
-                }
-            }
-        }
+    fn for_each_near(&self, q: &[f64; 3], f: impl FnMut(&[f64; 3], usize) -> bool) {
+        self.cells.for_each_point_near(q, f);
     }
 
     /// Calls `f` with the cloud index of every point strictly closer than `radius`, until
@@ -160,7 +83,7 @@ impl Grid {
 
 /// `|p − q|²`, summed as kiddo sums it.
 #[inline]
-fn squared_distance(p: &[f64; 3], q: &[f64; 3]) -> f64 {
+pub fn squared_distance(p: &[f64; 3], q: &[f64; 3]) -> f64 {
     let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
     dx * dx + dy * dy + dz * dz
 }
@@ -199,6 +122,7 @@ impl SpatialIndex {
                 tree: None,
                 indices,
                 grid: None,
+                knn: None,
             };
         }
         // kiddo's items are positions in `indices`; `u64` holds any cloud size.
@@ -208,6 +132,7 @@ impl SpatialIndex {
             tree: Some(tree),
             indices,
             grid: None,
+            knn: None,
         }
     }
 
@@ -217,6 +142,17 @@ impl SpatialIndex {
     pub fn for_radius(points: &[[f32; 3]], radius: f64) -> SpatialIndex {
         let mut s = Self::new(points);
         s.grid = Grid::new(points, &s.indices, radius);
+        s
+    }
+
+    /// Builds the index over the finite points of `points`, tuned for `k`-nearest queries:
+    /// cells sized to hold about `k` points around each point, scanned outwards (kiddo's
+    /// `nearest_n` keeps its best in a binary heap; on PCL's 2,000-point pipe at k = 30 that
+    /// heap and the tree walk took 80 % of the normals' time). Results are the tree's, ties
+    /// broken by lower index.
+    pub fn for_knn(points: &[[f32; 3]], k: usize) -> SpatialIndex {
+        let mut s = Self::new(points);
+        s.knn = knn_cells(points, &s.indices, k);
         s
     }
 
@@ -328,10 +264,24 @@ impl SpatialIndex {
         })
     }
 
+    /// The `k` nearest points to `query` in no particular order, where the index has
+    /// k-nearest cells ([`SpatialIndex::for_knn`]; a sort fewer), else as
+    /// [`SpatialIndex::nearest`].
+    pub fn nearest_set(&self, query: &[f32; 3], k: usize, out: &mut Vec<Neighbour>) {
+        match &self.knn {
+            Some(cells) => cells.nearest_set(&to_f64(query), k, out),
+            None => self.nearest(query, k, out),
+        }
+    }
+
     /// The `k` nearest points to `query`, nearest first (the query point itself, when
     /// indexed, comes first at distance 0). Fewer when fewer points are indexed.
     pub fn nearest(&self, query: &[f32; 3], k: usize, out: &mut Vec<Neighbour>) {
         out.clear();
+        if let Some(cells) = &self.knn {
+            cells.nearest(&to_f64(query), k, out);
+            return;
+        }
         let (Some(tree), Some(k)) = (&self.tree, NonZero::new(k)) else {
             return;
         };
@@ -345,6 +295,51 @@ impl SpatialIndex {
                 }),
         );
     }
+}
+
+/// Cells for `k`-nearest queries over the points at `indices`, holding about `k / 5`
+/// points each, which puts the `k`-th neighbour about a cell away (on PCL's 2,000-point
+/// pipe at k = 30: 1.07 µs a query at 2.5 mm cells, 1.2 at 2 mm, 1.3 at 3.6 mm). The first
+/// side assumes the points fill their bounding box (each extent at least a thousandth of
+/// the largest); where they lie on a surface the cells come out fuller, and the side is
+/// scaled by `√(target / occupancy)` (a surface's count goes with the side squared).
+fn knn_cells(points: &[[f32; 3]], indices: &[usize], k: usize) -> Option<Cells> {
+    if indices.is_empty() || k == 0 {
+        return None;
+    }
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for &i in indices {
+        for a in 0..3 {
+            lo[a] = lo[a].min(points[i][a] as f64);
+            hi[a] = hi[a].max(points[i][a] as f64);
+        }
+    }
+    let e = [0, 1, 2].map(|a| hi[a] - lo[a]);
+    let big = e[0].max(e[1]).max(e[2]);
+    if !(big.is_finite() && big > 0.0) {
+        return None;
+    }
+    let n = indices.len() as f64;
+    let target = (k as f64 / 5.0).max(1.0);
+    let volume: f64 = e.iter().map(|v| v.max(big * 1e-3)).product();
+    let mut side = (volume * target / n).cbrt();
+    let mut cells = Cells::new(points, indices, side)?;
+    for _ in 0..2 {
+        let occupied = (0..cells.len())
+            .filter(|&c| !cells.range(c).is_empty())
+            .count();
+        let occupancy = n / occupied.max(1) as f64;
+        if occupancy < 2.0 * target {
+            break;
+        }
+        side *= (target / occupancy).sqrt();
+        match Cells::new(points, indices, side) {
+            Some(c) => cells = c,
+            None => break,
+        }
+    }
+    Some(cells)
 }
 
 /// A point as `f64`.
@@ -723,6 +718,74 @@ mod tests {
                 .grid
                 .is_none()
         );
+    }
+
+    #[test]
+    fn the_knn_cells_answer_as_the_tree() {
+        // A curved sheet, a dense blob, a lattice (many equal distances) and stragglers.
+        let mut pts: Vec<[f32; 3]> = (0..2500)
+            .map(|i| {
+                let t = i as f32 * 0.37;
+                [
+                    t.sin() * 0.05,
+                    (t * 0.13).cos() * 0.04,
+                    (t * 0.021).sin() * 0.01,
+                ]
+            })
+            .collect();
+        pts.extend((0..300).map(|i| {
+            let t = i as f32 * 1.3;
+            [
+                0.2 + t.sin() * 0.002,
+                t.cos() * 0.002,
+                (t * 0.7).sin() * 0.002,
+            ]
+        }));
+        for i in 0..8 {
+            for j in 0..8 {
+                pts.push([-0.1 + i as f32 * 0.001, -0.1 + j as f32 * 0.001, 0.0]);
+            }
+        }
+        pts.extend([[1.0, 1.0, 1.0], [f32::NAN; 3], [-1.0, 0.5, 0.2]]);
+        let tree = SpatialIndex::new(&pts);
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for k in [1, 5, 30, 64, 3000] {
+            let grid = SpatialIndex::for_knn(&pts, k);
+            assert!(grid.knn.is_some());
+            let queries = pts.iter().step_by(3).copied().chain([
+                [5.0, -5.0, 0.0],
+                [0.0, 0.0, 0.3],
+                [-0.1005, -0.1, 0.0],
+            ]);
+            for q in queries {
+                tree.nearest(&q, k, &mut a);
+                grid.nearest(&q, k, &mut b);
+                if !flow_core::cloud::is_finite(&q) {
+                    assert!(b.is_empty());
+                    continue;
+                }
+                // The same distances; the same points except among ties.
+                let da: Vec<f64> = a.iter().map(|n| n.distance).collect();
+                let db: Vec<f64> = b.iter().map(|n| n.distance).collect();
+                assert_eq!(da, db, "k {k} query {q:?}");
+                let last = db.last().copied().unwrap_or(0.0);
+                let strict = |v: &[Neighbour]| {
+                    let mut s: Vec<usize> = v
+                        .iter()
+                        .filter(|n| n.distance < last)
+                        .map(|n| n.index)
+                        .collect();
+                    s.sort();
+                    s
+                };
+                assert_eq!(strict(&a), strict(&b));
+                // Ties in order of index.
+                assert!(
+                    b.windows(2)
+                        .all(|w| (w[0].distance, w[0].index) < (w[1].distance, w[1].index))
+                );
+            }
+        }
     }
 
     #[test]
