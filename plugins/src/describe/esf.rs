@@ -38,11 +38,14 @@ fn vox(x: f32) -> i32 {
 
 /// The 64³ occupancy grid of PCL's `voxelize9` (each point marks its 3×3×3 block), one bit
 /// per voxel (32 KiB: stays in L1 while the lines are traced).
-struct Grid(Vec<u64>);
+struct Grid(Box<[u64; WORDS]>);
+
+/// Words of the grid's bitset.
+const WORDS: usize = GRID * GRID * GRID / 64;
 
 impl Grid {
     fn new(points: &[V3]) -> Grid {
-        let mut g = vec![0u64; GRID * GRID * GRID / 64];
+        let mut g = Box::new([0u64; WORDS]);
         for p in points {
             let c = [vox(p[0]), vox(p[1]), vox(p[2])];
             for x in -1..=1 {
@@ -81,29 +84,30 @@ impl Grid {
         } else {
             (2, 1, 0)
         };
-        let step = |k: usize| if d[k] < 0 { -STRIDE[k] } else { STRIDE[k] };
+        let step = |k: usize| if d[k] < 0 { -STRIDE[k] } else { STRIDE[k] } as i32;
         let (s_major, s1, s2) = (step(major), step(m1), step(m2));
-        let mut at = Self::at(a[0], a[1], a[2]) as isize;
-        let occ = |at: isize| {
-            let at = at as usize;
-            self.0
-                .get(at >> 6)
-                .map_or(0, |w| ((w >> (at & 63)) & 1) as i32)
+        let mut at = Self::at(a[0], a[1], a[2]) as i32;
+        // A line between two voxels of the grid stays in it; the mask only spares the
+        // bounds check.
+        let occ = |at: i32| {
+            let at = at as u32 as usize;
+            ((self.0[(at >> 6) & (WORDS - 1)] >> (at & 63)) & 1) as i32
         };
-        let (mut count, mut inside) = (0, 0);
+        let mut inside = 0;
         let mut e1 = d2[m1] - len[major];
         let mut e2 = d2[m2] - len[major];
         let (dm, dm1, dm2) = (d2[major], d2[m1], d2[m2]);
         for _ in 1..len[major] {
-            count += 1;
             inside += occ(at);
-            // Branch-free steps (the minor-axis decisions are unpredictable).
-            let (c1, c2) = (i32::from(e1 > 0), i32::from(e2 > 0));
-            at += s1 * c1 as isize + s2 * c2 as isize + s_major;
-            e1 += dm1 - dm * c1;
-            e2 += dm2 - dm * c2;
+            // Branch-free steps (the minor-axis decisions are unpredictable): masks of
+            // all ones where a minor axis steps.
+            let (c1, c2) = (-i32::from(e1 > 0), -i32::from(e2 > 0));
+            at += (s1 & c1) + (s2 & c2) + s_major;
+            e1 += dm1 - (dm & c1);
+            e2 += dm2 - (dm & c2);
         }
-        count += 1;
+        // One voxel per step along the major axis, the start included.
+        let count = len[major].max(1);
         inside += occ(at);
         if inside >= count - 1 {
             (0, inside, count, 0.0)
