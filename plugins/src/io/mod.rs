@@ -88,7 +88,7 @@ pub fn read_cloud(path: &Path) -> Result<PointCloud, IoError> {
 /// [`sniff`] on the file's first 64 KiB, `None` when they are not enough to tell.
 fn sniff_file(path: &Path) -> Result<Option<Format>, IoError> {
     use std::io::Read as _;
-    const HEAD: u64 = 64 << 10;
+    const HEAD: u64 = pcd::HEAD_BYTES;
     let mut head = Vec::new();
     std::fs::File::open(path)
         .and_then(|f| f.take(HEAD).read_to_end(&mut head))

@@ -80,8 +80,9 @@ pub fn read_pcd(path: &Path) -> Result<PointCloud, IoError> {
 /// Bytes of a binary body read and decoded at a time by [`read_pcd`].
 const SLICE_BYTES: usize = 1 << 20;
 
-/// Bytes read to find the header (longer headers take the whole-file path).
-const HEAD_BYTES: u64 = 64 << 10;
+/// Bytes read to find the header (longer headers take the whole-file path); also what
+/// [`super::read_cloud`] reads to tell the format.
+pub(crate) const HEAD_BYTES: u64 = 64 << 10;
 
 /// [`read_pcd`] for `DATA binary`: `None` when the file is not binary PCD with a header
 /// that parses within [`HEAD_BYTES`].
@@ -97,8 +98,11 @@ fn read_binary_sliced(path: &Path, name: &str) -> Result<Option<PointCloud>, IoE
     let Ok(h) = parse_header(&body, name) else {
         return Ok(None);
     };
+    if h.data != PcdData::Binary {
+        return Ok(None);
+    }
     let row = record_size(&h, name)?;
-    if h.data != PcdData::Binary || row == 0 {
+    if row == 0 {
         return Ok(None);
     }
     let len = file.metadata().map_err(os)?.len();
