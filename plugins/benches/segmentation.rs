@@ -100,9 +100,10 @@ fn bench(c: &mut Criterion) {
         g.bench_function("dbscan_0.9m_8_lidar_noground", |b| {
             b.iter(|| dbscan(black_box(&noground.points), 0.9, 8, Border::First))
         });
-        g.bench_function(format!("dbscan_0.9m_8_lidar_frame_{}pts", lidar.len()), |b| {
-            b.iter(|| dbscan(black_box(&lidar.points), 0.9, 8, Border::First))
-        });
+        g.bench_function(
+            format!("dbscan_0.9m_8_lidar_frame_{}pts", lidar.len()),
+            |b| b.iter(|| dbscan(black_box(&lidar.points), 0.9, 8, Border::First)),
+        );
         g.bench_function("euclidean_0.5m_lidar_noground", |b| {
             b.iter(|| euclidean_clusters(black_box(&noground.points), 0.5, 1, usize::MAX))
         });
