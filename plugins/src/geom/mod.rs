@@ -463,9 +463,10 @@ pub fn k_distances(
     let mut d: Vec<f64> = sample
         .par_iter()
         .map_init(Vec::new, |nb, &i| {
-            index.nearest(&points[i], k + 1, nb);
-            // The query itself comes first (or a duplicate at distance 0, the same value).
-            (nb.len() > k).then(|| nb[k].distance)
+            // The query itself is among them (or a duplicate at distance 0, the same value):
+            // the farthest of the k + 1 is the k-th other point.
+            index.nearest_set(&points[i], k + 1, nb);
+            (nb.len() > k).then(|| nb.iter().map(|n| n.distance).fold(0.0, f64::max))
         })
         .collect::<Vec<Option<f64>>>()
         .into_iter()
