@@ -1,8 +1,10 @@
 //! `cluster.dbscan`: DBSCAN with Open3D's `cluster_dbscan` semantics (algorithms.md §10).
 //!
-//! Neighbourhoods are queried on demand (core-point detection counts only, in parallel;
-//! expansion re-queries core points), so memory stays proportional to the cloud, not to
-//! the total neighbour count that Open3D precomputes.
+//! Points are binned into cells of side `eps / √3` (any two points of a cell are
+//! neighbours) and clusters are joined cell by cell ([`dbscan_cells`]'s grid DBSCAN);
+//! clouds too sparse for such a grid expand clusters point by point. Neither stores a
+//! neighbourhood, so memory stays proportional to the cloud, not to the total neighbour
+//! count that Open3D precomputes (a 1 M-point scan at 8 mm / 40: 0.16 s).
 //!
 //! `eps_m: auto` picks the radius from the knee of the sorted k-distance curve (see
 //! [`auto_eps`]) and notes the value chosen as `eps_m` in the frame metrics.

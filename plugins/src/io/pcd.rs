@@ -66,7 +66,7 @@ impl FromStr for PcdData {
 
 /// Reads a PCD file (the encoding is detected from its header).
 ///
-/// `DATA binary` is read in slices of about [`SLICE_BYTES`], each decoded as it comes,
+/// `DATA binary` is read in slices of about `SLICE_BYTES` (1 MiB), each decoded as it comes,
 /// so a large file costs its cloud and not its bytes besides; other encodings, and any
 /// header this reader rejects, go through the whole-file reader, which gives the error.
 pub fn read_pcd(path: &Path) -> Result<PointCloud, IoError> {

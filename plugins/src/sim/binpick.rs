@@ -149,7 +149,7 @@ fn flying_instance(scene: &Scene, poses: &[Pose], w: Vec3) -> i32 {
 ///
 /// The same `(params, index, seed)` gives the same frame; noise draws from its own
 /// stream, so a noise-free render shows the same scene. Instances: the part a pixel's
-/// ray hits, -1 for bin, table and invalid pixels; flying pixels as [`flying_instance`].
+/// ray hits, -1 for bin, table and invalid pixels; flying pixels as `flying_instance`.
 pub fn render_scene(params: &BinpickParams, index: usize, seed: u64) -> SourceFrame {
     render_scene_with(params, index, seed, true)
 }
