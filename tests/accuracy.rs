@@ -1,0 +1,121 @@
+//! Bin-picking recognition accuracy per stacking condition (issue 7's protocol): for each
+//! of `separated`, `piled` and `arbitrary`, `graphs/binpick.yaml` trains its forest on 60
+//! `sim.binpick` scenes of that condition and is tested on 30 other scenes of it (the
+//! train and test sources draw their own scenes). Prints and checks, per condition, the
+//! classification accuracy of the matched parts, the overall recognition accuracy (which
+//! also charges the segmentation's misses and fragments) and the clustering accuracy.
+//!
+//! The floors are the figures this graph reaches (docs/performance.md, "Classifiers
+//! (issue 7)") less a small margin, so a regression fails; the issue's targets (≥ 0.99 on
+//! `separated` and `piled`, ≥ 0.95 on `arbitrary`) are printed next to them and not met.
+//! Release only (a debug build trains for minutes):
+//! `cargo test --release --test accuracy -- --ignored --nocapture`.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
+
+mod common;
+
+use common::{flow, summary, text};
+
+/// One condition's floors: classification accuracy of matched parts, overall recognition
+/// accuracy, clustering accuracy; and the issue's target for the recognition accuracy.
+struct Floor {
+    condition: &'static str,
+    classification: f64,
+    overall: f64,
+    clustering: f64,
+    target: f64,
+}
+
+const FLOORS: [Floor; 3] = [
+    Floor {
+        condition: "separated",
+        classification: 0.94,
+        overall: 0.70,
+        clustering: 0.70,
+        target: 0.99,
+    },
+    Floor {
+        condition: "piled",
+        classification: 0.71,
+        overall: 0.50,
+        clustering: 0.58,
+        target: 0.99,
+    },
+    Floor {
+        condition: "arbitrary",
+        classification: 0.70,
+        overall: 0.54,
+        clustering: 0.71,
+        target: 0.95,
+    },
+];
+
+#[test]
+#[ignore = "release-mode test: trains three forests on 60 scenes each (about a minute on 2 cores)"]
+fn binpick_recognition_per_condition_trained_on_60_tested_on_30() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    let mut failures = Vec::new();
+    for f in &FLOORS {
+        let out = dir.path().join(f.condition);
+        let sets = [
+            format!("train.stacking={}", f.condition),
+            "train.scenes=60".to_string(),
+            format!("source.stacking={}", f.condition),
+            "source.scenes=30".to_string(),
+            "out.timings=false".to_string(),
+        ];
+        let mut args = vec!["run", "graphs/binpick.yaml"];
+        for s in &sets {
+            args.extend(["--set", s.as_str()]);
+        }
+        args.extend([
+            "--models",
+            models.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let o = flow(&args);
+        assert!(o.status.success(), "{}: {}", f.condition, text(&o).1);
+        let s = summary(&out);
+        let m = &s["metrics"];
+        let r = &m["recognition"];
+        let seg = &m["segmentation"];
+        assert_eq!(s["frames"].as_u64(), Some(30), "{}", f.condition);
+        let by = &seg["by_condition"][f.condition];
+        assert!(
+            by.is_object(),
+            "{}: every frame is of this condition",
+            f.condition
+        );
+        let classification = r["classification_accuracy"].as_f64().unwrap();
+        let overall = r["accuracy"].as_f64().unwrap();
+        let clustering = by["clustering_accuracy"].as_f64().unwrap();
+        println!(
+            "{:<10} classification {classification:.4} (floor {:.2}) · recognition {overall:.4} \
+             (floor {:.2}, issue target {:.2}{}) · clustering {clustering:.4} (floor {:.2}) · \
+             confusion {}",
+            f.condition,
+            f.classification,
+            f.overall,
+            f.target,
+            if overall >= f.target {
+                " met"
+            } else {
+                " not met"
+            },
+            f.clustering,
+            r["confusion"]["matrix"],
+        );
+        for (name, got, floor) in [
+            ("classification accuracy", classification, f.classification),
+            ("recognition accuracy", overall, f.overall),
+            ("clustering accuracy", clustering, f.clustering),
+        ] {
+            if got < floor {
+                failures.push(format!("{}: {name} {got:.4} < {floor}", f.condition));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
