@@ -73,6 +73,10 @@ pub struct TabletopParams {
     /// How object 0 moves within a sequence.
     #[serde(default = "default_motion")]
     pub motion: Motion,
+    /// The class of object 0 (the one that moves), one of [`CLASSES`]; none draws it at
+    /// random like the others.
+    #[serde(default)]
+    pub moving_class: Option<String>,
     /// Frame rate, Hz.
     #[serde(default = "default_rate")]
     #[schemars(range(min = 1.0, max = 1000.0))]
@@ -156,6 +160,7 @@ impl Default for TabletopParams {
             frames: default_frames(),
             sequence_length: default_sequence_length(),
             motion: default_motion(),
+            moving_class: None,
             rate_hz: default_rate(),
             width: default_width(),
             height: default_height(),
@@ -180,12 +185,26 @@ fn distance_issue(d: [f64; 2]) -> Option<String> {
     })
 }
 
+/// The class index of `name` in [`CLASSES`].
+fn class_index(name: &str) -> Option<usize> {
+    CLASSES.iter().position(|c| *c == name)
+}
+
 impl Params for TabletopParams {
     fn validate(&self) -> Vec<ParamIssue> {
-        distance_issue(self.distance_m)
+        let mut v: Vec<ParamIssue> = distance_issue(self.distance_m)
             .map(|m| ParamIssue::new("distance_m", m))
             .into_iter()
-            .collect()
+            .collect();
+        if let Some(c) = &self.moving_class
+            && class_index(c).is_none()
+        {
+            v.push(ParamIssue::new(
+                "moving_class",
+                format!("unknown class {c:?}; one of {CLASSES:?}"),
+            ));
+        }
+        v
     }
 }
 
@@ -348,11 +367,13 @@ pub fn scene(params: &TabletopParams, rng: &mut impl Rng) -> TableScene {
     let count = rng.random_range(3..=6usize);
     let mut items: Vec<Item> = Vec::new();
     let mut circles: Vec<(f32, f32, f32)> = Vec::new();
+    let forced = params.moving_class.as_deref().and_then(class_index);
     let mut tries = 0;
     while items.len() < count && tries < 400 {
         tries += 1;
-        let b = object(rng.random_range(0..CLASSES.len()), rng);
         let first = items.is_empty();
+        let drawn = rng.random_range(0..CLASSES.len());
+        let b = object(forced.filter(|_| first).unwrap_or(drawn), rng);
         let mut r = (b.extent.x.hypot(b.extent.y)) / 2.0;
         if first && params.motion != Motion::None {
             // Room to move and turn: the whole box's half diagonal plus the shift.
@@ -478,6 +499,11 @@ impl TabletopSim {
     pub fn new(params: TabletopParams, seed: u64) -> Result<TabletopSim, String> {
         if let Some(m) = distance_issue(params.distance_m) {
             return Err(format!("distance_m: {m}"));
+        }
+        if let Some(c) = &params.moving_class
+            && class_index(c).is_none()
+        {
+            return Err(format!("moving_class: unknown class {c:?}"));
         }
         let base_seed = params.seed.unwrap_or(seed);
         let len = params.sequence_length.max(1);
@@ -699,6 +725,36 @@ mod tests {
             .render(2)
             .expect("frame");
         assert_ne!(bits(&a), bits(&c));
+    }
+
+    #[test]
+    fn moving_class_sets_object_0s_class() {
+        for (k, class) in CLASSES.iter().enumerate() {
+            let p = TabletopParams {
+                moving_class: Some((*class).to_string()),
+                ..params(8, Motion::Yaw, false)
+            };
+            for seed in 0..3 {
+                let s = sim(
+                    TabletopParams {
+                        sequence_length: 2,
+                        ..p.clone()
+                    },
+                    seed,
+                );
+                for q in 0..4 {
+                    let scene = s.scene(q).expect("scene");
+                    assert!(scene.items.len() >= 3);
+                    assert_eq!(scene.items[0].body.class, k as i32, "{class}");
+                }
+            }
+        }
+        let bad = TabletopParams {
+            moving_class: Some("mug".into()),
+            ..params(1, Motion::None, false)
+        };
+        assert_eq!(bad.validate().len(), 1);
+        assert!(TabletopSim::new(bad, 0).is_err());
     }
 
     #[test]
