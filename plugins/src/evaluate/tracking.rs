@@ -22,7 +22,9 @@
 //! positives* (hypotheses mostly made of an ignored true object are neither). A
 //! *fragmentation* is a true track that becomes matched again after being unmatched,
 //! having been matched before. `MOTA = 1 − (misses + false positives + switches) / true
-//! objects`; `MOTP` the mean distance of matched pairs (metres).
+//! objects`; `MOTP` the mean distance of matched pairs (metres). `matches_by_label` and
+//! `matches_by_track` count the matched pairs per true label and per true track id (which
+//! object a sequence's scores are about: a pose tracker's, say).
 //!
 //! **Continuations.** A true continuation is a true track present in two successive
 //! frames of a sequence; it is *kept* when it is matched in both to hypotheses with the
@@ -49,7 +51,7 @@
 //! against `R_Gk R_G0ᵀ` (no box symmetry: it cancels). Without rotations on both sides
 //! the position error is the difference of the displacements.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
 
 use flow_core::prelude::*;
 use nalgebra::{Matrix3, Vector3};
@@ -203,6 +205,10 @@ pub struct Scores {
     pub squared: [f64; 6],
     /// Pairs in the position sums, in the angle sums.
     pub counts: [usize; 2],
+    /// Matched pairs per true label.
+    pub by_label: BTreeMap<String, usize>,
+    /// Matched pairs per true track id.
+    pub by_track: BTreeMap<i64, usize>,
 }
 
 impl Scores {
@@ -224,6 +230,12 @@ impl Scores {
         }
         self.counts[0] += o.counts[0];
         self.counts[1] += o.counts[1];
+        for (l, n) in &o.by_label {
+            *self.by_label.entry(l.clone()).or_default() += n;
+        }
+        for (t, n) in &o.by_track {
+            *self.by_track.entry(*t).or_default() += n;
+        }
     }
 
     /// `1 − (misses + false positives + switches) / true objects`.
@@ -272,6 +284,12 @@ impl Scores {
             "rmse": rmse,
             "pose_pairs": self.counts[0],
             "angle_pairs": self.counts[1],
+            "matches_by_label": self.by_label,
+            "matches_by_track": self
+                .by_track
+                .iter()
+                .map(|(t, n)| (t.to_string(), *n))
+                .collect::<BTreeMap<_, _>>(),
         })
     }
 }
@@ -320,6 +338,7 @@ pub struct TrackingNode {
 struct TrueItem {
     id: i64,
     track: i64,
+    label: String,
     pos: Option<Vector3<f64>>,
     rot: Option<Matrix3<f64>>,
 }
@@ -388,6 +407,7 @@ impl TrackingNode {
             items.push(TrueItem {
                 id: o.id,
                 track: o.track.unwrap_or(o.id),
+                label: o.label.clone(),
                 pos,
                 rot: o.obb.map(|b| Matrix3::from_fn(|r, c| b.rotation[r][c])),
             });
@@ -476,6 +496,8 @@ impl TrackingNode {
             };
             let h = &hyps[j];
             s.matches += 1;
+            *s.by_label.entry(t.label.clone()).or_default() += 1;
+            *s.by_track.entry(t.track).or_default() += 1;
             if let Some(last) = seq.last_match.get(&t.track)
                 && (last.is_none() || *last != h.track)
             {
@@ -850,6 +872,11 @@ pub(crate) mod tests {
             assert!(close(&m["rmse"]["y_m"], 0.0));
             assert_eq!(m["rmse"]["yaw_deg"], serde_json::Value::Null, "no boxes");
             assert_eq!(m["sequences"]["sequence_0"]["id_switches"], json!(1));
+            assert_eq!(m["matches_by_label"], json!({"car": 11}));
+            let by_track = m["matches_by_track"].as_object().unwrap();
+            assert_eq!(by_track.len(), 3, "{by_track:?}");
+            let sum: u64 = by_track.values().map(|v| v.as_u64().unwrap()).sum();
+            assert_eq!(sum, 11);
         }
     }
 
