@@ -25,7 +25,9 @@
 //!   `1 / (1 + normal_weight · θ²)` with `use_normal` (θ the angle between the normals, 0
 //!   coherence where a normal is zero); with `use_normal`, reference points whose
 //!   transformed normal makes an angle of at most `occlusion_angle_thr_rad` with the ray
-//!   from the camera (at the cloud's origin) are left out. The raw weight is minus that
+//!   from the camera (at the cloud's origin) are left out; with `normals_k`, clouds
+//!   without normals get them by PCA of their `normals_k` nearest points (the input on
+//!   its cropped points each frame, a reference once). The raw weight is minus that
 //!   sum; particles are weighted in parallel, each on its own, so results do not depend
 //!   on the thread count.
 //! - *Normalise*: `w' = exp(1 − alpha · (w − w_min) / (w_max − w_min))` over the particles
@@ -168,6 +170,12 @@ pub struct ParticleFilterParams {
     /// clouds need normals.
     #[serde(default)]
     pub use_normal: bool,
+    /// With `use_normal`, clouds without normals (the input, a reference) get them here:
+    /// PCA of the `normals_k` nearest points, turned towards the sensor at the cloud's
+    /// origin (`describe.normals` with `k`); none requires normals upstream.
+    #[serde(default)]
+    #[schemars(range(min = 3, max = 100))]
+    pub normals_k: Option<usize>,
     /// Weight of the normal coherence `1 / (1 + weight · θ²)`.
     #[serde(default = "one")]
     #[schemars(range(min = 0.0))]
@@ -321,8 +329,11 @@ impl Plugin for ParticleFilter {
         let mut files = Vec::new();
         for path in &p.reference_paths {
             let full = ctx.graph_dir.join(path);
-            let cloud = crate::io::read_cloud(&full)
+            let mut cloud = crate::io::read_cloud(&full)
                 .map_err(|e| format!("reference {}: {e}", full.display()))?;
+            if p.use_normal {
+                with_normals(&mut cloud, p.normals_k);
+            }
             let r = Reference::new(&cloud, None, p.reference_voxel_m, p.use_normal)
                 .map_err(|e| format!("reference {}: {e}", full.display()))?;
             files.push(r);
@@ -529,6 +540,20 @@ fn gaussian(r: &mut impl Rng) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (TAU * u2).cos()
 }
 
+/// Gives `cloud` normals (PCA of the `k` nearest points, towards the sensor at the
+/// cloud's origin) when it has none and `k` is set.
+fn with_normals(cloud: &mut PointCloud, k: Option<usize>) {
+    if let (None, Some(k)) = (&cloud.normals, k) {
+        let r = crate::describe::estimate_normals(
+            &cloud.points,
+            crate::describe::Neighbourhood::Knn(k),
+            crate::describe::Orient::Viewpoint,
+            cloud.viewpoint.origin,
+        );
+        cloud.normals = Some(r.normals);
+    }
+}
+
 /// A reference cloud centred on its centroid, with its box.
 #[derive(Clone, Debug)]
 pub struct Reference {
@@ -659,6 +684,8 @@ pub struct Scene<'a> {
     /// The cropped input, indexed for nearest points within the maximum distance.
     index: SpatialIndex,
     max_distance: f64,
+    /// Normals per point of `cloud` (its own, or estimated on the cropped input).
+    normals: Option<std::borrow::Cow<'a, [[f32; 3]]>>,
 }
 
 impl<'a> Scene<'a> {
@@ -674,10 +701,61 @@ impl<'a> Scene<'a> {
                 })
             })
             .collect();
+        Scene::of_subset(cloud, subset, max_distance, None)
+    }
+
+    /// [`Scene::new`]; when `cloud` has no normals and `normals_k` is set, normals are
+    /// estimated on the cropped points (PCA of the `normals_k` nearest among them,
+    /// towards the sensor at the cloud's origin).
+    pub fn with_normals(
+        cloud: &'a PointCloud,
+        lo: [f64; 3],
+        hi: [f64; 3],
+        max_distance: f64,
+        normals_k: Option<usize>,
+    ) -> Scene<'a> {
+        let subset: Vec<usize> = (0..cloud.len())
+            .filter(|&i| {
+                let p = cloud.points[i];
+                (0..3).all(|k| {
+                    let v = f64::from(p[k]);
+                    v >= lo[k] && v <= hi[k]
+                })
+            })
+            .collect();
+        Scene::of_subset(cloud, subset, max_distance, normals_k)
+    }
+
+    fn of_subset(
+        cloud: &'a PointCloud,
+        subset: Vec<usize>,
+        max_distance: f64,
+        normals_k: Option<usize>,
+    ) -> Scene<'a> {
+        use std::borrow::Cow;
+        let normals = match (&cloud.normals, normals_k) {
+            (Some(n), _) => Some(Cow::Borrowed(n.as_slice())),
+            (None, Some(k)) => {
+                let pts: Vec<[f32; 3]> = subset.iter().map(|&i| cloud.points[i]).collect();
+                let r = crate::describe::estimate_normals(
+                    &pts,
+                    crate::describe::Neighbourhood::Knn(k),
+                    crate::describe::Orient::Viewpoint,
+                    cloud.viewpoint.origin,
+                );
+                let mut all = vec![[f32::NAN; 3]; cloud.len()];
+                for (&i, n) in subset.iter().zip(r.normals) {
+                    all[i] = n;
+                }
+                Some(Cow::Owned(all))
+            }
+            (None, None) => None,
+        };
         Scene {
             cloud,
             index: SpatialIndex::for_radius_subset(&cloud.points, &subset, max_distance),
             max_distance,
+            normals,
         }
     }
 }
@@ -712,7 +790,7 @@ impl Coherence {
     ) -> (f64, usize) {
         let rot = s.rotation();
         let t = s.translation();
-        let scene_normals = scene.cloud.normals.as_deref();
+        let scene_normals = scene.normals.as_deref();
         let mut sum = 0.0;
         let mut matched = 0;
         for (i, p) in r.points.iter().enumerate() {
@@ -954,9 +1032,18 @@ impl Tracker {
                 break;
             }
             let o = &objects.items[i];
+            let own;
+            let cloud: &PointCloud = if self.p.use_normal && o.cloud.normals.is_none() {
+                let mut c = (*o.cloud).clone();
+                with_normals(&mut c, self.p.normals_k);
+                own = c;
+                &own
+            } else {
+                &o.cloud
+            };
             // An object without finite points (or normals, when needed) is no reference.
             if let Ok(mut r) =
-                Reference::new(&o.cloud, o.obb, self.p.reference_voxel_m, self.p.use_normal)
+                Reference::new(cloud, o.obb, self.p.reference_voxel_m, self.p.use_normal)
             {
                 r.label = o.label.clone();
                 out.push(r);
@@ -972,9 +1059,10 @@ impl Tracker {
         cloud: &Arc<PointCloud>,
         seed: u64,
     ) -> NodeResult<Objects> {
-        if self.p.use_normal && cloud.normals.is_none() {
+        if self.p.use_normal && cloud.normals.is_none() && self.p.normals_k.is_none() {
             return Err(NodeError::new(
-                "use_normal needs normals on the input cloud (add describe.normals upstream)",
+                "use_normal needs normals on the input cloud (add describe.normals upstream, \
+                 or set normals_k)",
             ));
         }
         if self.filters.is_empty() {
@@ -1001,7 +1089,13 @@ impl Tracker {
                 hi[k] = hi[k].max(b[k]);
             }
         }
-        let scene = Scene::new(cloud, lo, hi, self.p.maximum_distance_m);
+        let scene = Scene::with_normals(cloud, lo, hi, self.p.maximum_distance_m, {
+            if self.p.use_normal {
+                self.p.normals_k
+            } else {
+                None
+            }
+        });
         let coherence = Coherence::of(&self.p);
         for (i, f) in self.filters.iter_mut().enumerate() {
             let mut r = rng(frame_seed(seed, "resample", i));
@@ -1266,6 +1360,35 @@ mod tests {
             let angle = Rotation3::from_matrix_unchecked(e).angle();
             assert!(angle < 0.1, "angle error {angle}");
         }
+    }
+
+    /// `use_normal` with normals estimated by the node (`normals_k`) tracks the bracket.
+    #[test]
+    fn normal_coherence_with_estimated_normals_tracks_the_bracket() {
+        let (frames, truth) = sequence(8);
+        let mut node = TestNode::build(
+            &ParticleFilter,
+            "pf",
+            json!({"use_normal": true, "normals_k": 8}),
+        )
+        .unwrap();
+        let mut last = [0.0; 6];
+        for (k, v) in frames.iter().enumerate() {
+            let out = node.run_frame(k, None, &[("objects", v)]).unwrap();
+            let Some(Value::Objects(o)) = out.get("objects") else {
+                panic!("no objects")
+            };
+            assert!(
+                o.items[0].features["fit"] > 0.2,
+                "{:?}",
+                o.items[0].features
+            );
+            last = std::array::from_fn(|i| o.items[0].features[POSE_FEATURES[i]]);
+        }
+        let rel = truth[7].rotation() * truth[0].rotation().transpose();
+        let e = State(last).rotation() * rel.transpose();
+        let angle = Rotation3::from_matrix_unchecked(e).angle();
+        assert!(angle < 0.1, "angle error {angle}");
     }
 
     #[test]
