@@ -4,7 +4,8 @@
 # from its first detection; `evaluate.tracking` scores the tracked motion against the
 # true trajectory per axis. Used by the ignored release test
 # `track::tests::tabletop_pose_tracking_meets_the_issue_target` (plugins), which also
-# runs each single-axis motion.
+# runs each single-axis motion and sets the moving object's class (`moving_class`), and
+# by the study `track::tests::tabletop_tracking_sweep`.
 flow: 1
 name: tabletop-tracking
 seed: 7

@@ -111,13 +111,35 @@ mod tests {
         assert!(switches <= 1.0, "switches per 100 track-frames {switches}");
     }
 
-    /// Runs `tests/graphs/tabletop-tracking.yaml` with object 0 moving as `motion`; the
-    /// `tracking` metrics.
-    fn tabletop_tracking(motion: &str) -> serde_json::Value {
+    /// Runs `tests/graphs/tabletop-tracking.yaml` over `sequences` scenes of 60 frames
+    /// with object 0 of class `class` (`None`: drawn at random) moving as `motion`, and
+    /// `track` (YAML flow-map entries, may be empty) added to the tracker's parameters;
+    /// the `tracking` metrics.
+    fn tabletop_tracking(
+        motion: &str,
+        class: Option<&str>,
+        sequences: usize,
+        track: &str,
+    ) -> serde_json::Value {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../tests/graphs/tabletop-tracking.yaml");
         let text = std::fs::read_to_string(&path).unwrap();
-        let text = text.replace("motion: free", &format!("motion: {motion}"));
+        let class = class.map_or(String::new(), |c| format!(", moving_class: {c}"));
+        let source = format!(
+            "params: {{frames: {}, sequence_length: 60, motion: {motion}{class}}}",
+            60 * sequences
+        );
+        let extra = if track.trim().is_empty() {
+            String::new()
+        } else {
+            format!(", {track}")
+        };
+        let text = text
+            .replace(
+                "params: {frames: 120, sequence_length: 60, motion: free}",
+                &source,
+            )
+            .replace("{select: central", &format!("{{select: central{extra}"));
         let mut registry = Registry::new();
         crate::register(&mut registry);
         let spec = flow_core::spec::parse(&path, &text).unwrap_or_else(|e| panic!("{e:?}"));
@@ -132,6 +154,93 @@ mod tests {
         summary.metrics["tracking"].clone()
     }
 
+    /// RMSE per axis (x, y, z in m; roll, pitch, yaw in degrees) of the pooled `tracking`
+    /// metrics `m`.
+    fn rmse_of(m: &serde_json::Value) -> [f64; 6] {
+        let axes = ["x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg"];
+        std::array::from_fn(|k| m["rmse"][axes[k]].as_f64().unwrap_or(f64::NAN))
+    }
+
+    /// The sequences of `m` whose scores are not all about object 0 (the moving one):
+    /// the tracker followed another object there.
+    fn off_object(m: &serde_json::Value) -> Vec<String> {
+        let mut out = Vec::new();
+        for (name, s) in m["sequences"].as_object().into_iter().flatten() {
+            let tracks = s["matches_by_track"].as_object();
+            let only_0 = tracks.is_some_and(|t| t.len() == 1 && t.contains_key("0"));
+            if !only_0 {
+                out.push(format!("{name}: {:?}", s["matches_by_track"]));
+            }
+        }
+        out
+    }
+
+    /// One line of the RMSE table (millimetres, degrees).
+    fn row(motion: &str, class: &str, r: &[f64; 6], m: &serde_json::Value) -> String {
+        let sd = |k: usize| {
+            // The spread over sequences of the per-sequence RMSE of angle k.
+            let axes = ["roll_deg", "pitch_deg", "yaw_deg"];
+            let v: Vec<f64> = m["sequences"]
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter_map(|(_, s)| s["rmse"][axes[k]].as_f64())
+                .collect();
+            let max = v.iter().copied().fold(0.0, f64::max);
+            format!("{max:5.1}")
+        };
+        format!(
+            "{motion:6} {class:6} {:5.2} {:5.2} {:5.2} {:6.2} {:6.2} {:6.2}  (worst seq {} {} {}; {} pairs)",
+            r[0] * 1e3,
+            r[1] * 1e3,
+            r[2] * 1e3,
+            r[3],
+            r[4],
+            r[5],
+            sd(0),
+            sd(1),
+            sd(2),
+            m["angle_pairs"]
+        )
+    }
+
+    const MOTIONS: [&str; 7] = ["free", "x", "y", "z", "roll", "pitch", "yaw"];
+
+    /// A sweep for studying the tracker (what docs/performance.md reports): every motion
+    /// of `FLOW_PF_MOTIONS` (default all), object 0 of each class of `FLOW_PF_CLASSES`
+    /// (default all five; `random` draws it), `FLOW_PF_SEQUENCES` scenes each (default
+    /// 6), the tracker's parameters plus `FLOW_PF_TRACK` (YAML flow-map entries). Prints
+    /// the RMSE per axis; asserts what must hold for any sensible setting: position RMSE
+    /// below 1 cm and the tracker on object 0 in every sequence.
+    /// `FLOW_PF_CLASSES=box,teddy cargo test --release -p flow-plugins --lib tabletop_tracking_sweep -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "release-mode study on simulated table-top sequences"]
+    fn tabletop_tracking_sweep() {
+        let var = |k: &str, d: &str| std::env::var(k).unwrap_or_else(|_| d.to_string());
+        let motions = var("FLOW_PF_MOTIONS", &MOTIONS.join(","));
+        let classes = var("FLOW_PF_CLASSES", "box,teddy,cup,can,ball");
+        let n: usize = var("FLOW_PF_SEQUENCES", "6").parse().unwrap();
+        let track = var("FLOW_PF_TRACK", "");
+        println!("tracker: {{select: central, {track}}}, {n} sequences per row");
+        println!("motion class  x_mm  y_mm  z_mm  roll°  pitch°  yaw°  (RMSE)");
+        let mut failures = Vec::new();
+        for class in classes.split(',') {
+            for motion in motions.split(',') {
+                let c = (class != "random").then_some(class);
+                let m = tabletop_tracking(motion, c, n, &track);
+                let r = rmse_of(&m);
+                println!("{}", row(motion, class, &r, &m));
+                if !r[..3].iter().all(|e| *e < 0.01) {
+                    failures.push(format!("{motion}/{class}: position {r:?}"));
+                }
+                for s in off_object(&m) {
+                    failures.push(format!("{motion}/{class}: off object 0 in {s}"));
+                }
+            }
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
+    }
+
     /// The table-top tracking graph loads and checks (its wiring, the new parameters).
     #[test]
     fn tabletop_tracking_graph_checks() {
@@ -143,45 +252,66 @@ mod tests {
         flow_core::check::check(spec, &registry, Mode::Run).unwrap_or_else(|e| panic!("{e:?}"));
     }
 
-    /// Issue 9's particle-filter target on `sim.tabletop` motion sequences (2 scenes of
-    /// 60 frames at 30 Hz per motion): position RMSE below 1 cm per axis (asserted) and
-    /// roll and yaw RMSE below 5° (printed with pitch; not met yet: 2–20° with PCL's
-    /// defaults, see docs/performance.md), on the 6-DoF `free` motion and on each
-    /// single-axis motion. Slow in debug builds:
+    /// Classes of `sim.tabletop` whose rotation the points show: the box (three unequal
+    /// sides; only its half-turns map it onto itself, far beyond a sequence's motion) and
+    /// the teddy (head, ears, arms, legs). The ball, the can and the cup (whose handle is
+    /// often out of view) look the same under some rotations, so their tracked rotation
+    /// is not scored against the target; the sweep reports them.
+    const OBSERVABLE: [&str; 2] = ["box", "teddy"];
+
+    /// Issue 9's particle-filter target on `sim.tabletop` motion sequences, for moving
+    /// objects whose rotation is observable ([`OBSERVABLE`]): 3 scenes of 60 frames at
+    /// 30 Hz per class and motion (6 per motion), on the 6-DoF `free` motion and on each
+    /// single-axis one. Asserts position RMSE below 1 cm per axis (the target), the
+    /// tracker on the moving object in every sequence, and each RMSE within the limits
+    /// of `tests/graphs/tabletop-tracking-limits.csv` (what the tracker reaches, plus a
+    /// margin; docs/performance.md). Slow in debug builds:
     /// `cargo test --release -p flow-plugins --lib tabletop_pose -- --ignored --nocapture`.
     #[test]
     #[ignore = "release-mode test on simulated table-top sequences"]
     fn tabletop_pose_tracking_meets_the_issue_target() {
-        let axes = ["x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg"];
-        println!("motion  x_mm  y_mm  z_mm  roll°  pitch°  yaw°  (RMSE)");
-        let mut failures = Vec::new();
-        for motion in ["free", "x", "y", "z", "roll", "pitch", "yaw"] {
-            let m = tabletop_tracking(motion);
-            let r: Vec<f64> = axes
-                .iter()
-                .map(|a| m["rmse"][a].as_f64().unwrap_or(f64::NAN))
-                .collect();
-            println!(
-                "{motion:6} {:5.2} {:5.2} {:5.2} {:6.2} {:6.2} {:6.2}  ({} pairs)",
-                r[0] * 1e3,
-                r[1] * 1e3,
-                r[2] * 1e3,
-                r[3],
-                r[4],
-                r[5],
-                m["angle_pairs"]
-            );
-            // The angle target (roll, yaw < 5°) is not met yet: reported, not asserted.
-            if !r[..3].iter().all(|e| *e < 0.01) {
-                failures.push(motion);
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/graphs");
+        let text = std::fs::read_to_string(dir.join("tabletop-tracking-limits.csv")).unwrap();
+        // motion,class,x_mm,y_mm,z_mm,roll_deg,pitch_deg,yaw_deg
+        let mut limits = std::collections::HashMap::new();
+        for line in text
+            .lines()
+            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        {
+            let f: Vec<&str> = line.split(',').map(str::trim).collect();
+            if f[0] == "motion" {
+                continue;
             }
-            if motion == "free" {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&m["sequences"]).unwrap_or_default()
-                );
+            let v: Vec<f64> = f[2..].iter().map(|x| x.parse().unwrap()).collect();
+            assert_eq!(v.len(), 6, "{line}");
+            limits.insert((f[0].to_string(), f[1].to_string()), v);
+        }
+        println!("motion class  x_mm  y_mm  z_mm  roll°  pitch°  yaw°  (RMSE)");
+        let mut failures = Vec::new();
+        for motion in MOTIONS {
+            for class in OBSERVABLE {
+                let m = tabletop_tracking(motion, Some(class), 3, "");
+                let r = rmse_of(&m);
+                println!("{}", row(motion, class, &r, &m));
+                if !r[..3].iter().all(|e| *e < 0.01) {
+                    failures.push(format!("{motion}/{class}: position RMSE {r:?} m"));
+                }
+                for s in off_object(&m) {
+                    failures.push(format!("{motion}/{class}: off object 0 in {s}"));
+                }
+                let Some(lim) = limits.get(&(motion.to_string(), class.to_string())) else {
+                    failures.push(format!("{motion}/{class}: no limits"));
+                    continue;
+                };
+                let got = [r[0] * 1e3, r[1] * 1e3, r[2] * 1e3, r[3], r[4], r[5]];
+                for (k, (g, l)) in got.iter().zip(lim).enumerate() {
+                    // NaN (nothing scored) fails too.
+                    if g.is_nan() || g > l {
+                        failures.push(format!("{motion}/{class}: axis {k} {g:.2} > {l}"));
+                    }
+                }
             }
         }
-        assert!(failures.is_empty(), "targets missed on {failures:?}");
+        assert!(failures.is_empty(), "targets missed: {failures:#?}");
     }
 }
