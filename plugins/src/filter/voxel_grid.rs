@@ -182,15 +182,15 @@ fn bounds(points: &[[f32; 3]]) -> ([f32; 3], [f32; 3], usize) {
         let mut lo = [f32::INFINITY; 3];
         let mut hi = [f32::NEG_INFINITY; 3];
         let mut n = 0usize;
-        for p in c {
-            let ok = flow_core::cloud::is_finite(p);
-            n += usize::from(ok);
+        for p in c.iter().filter(|p| flow_core::cloud::is_finite(p)) {
+            n += 1;
             for a in 0..3 {
-                // Branch-free: a non-finite point offers ±∞, which changes no bound.
-                let v = if ok { p[a] } else { f32::INFINITY };
-                lo[a] = if v < lo[a] { v } else { lo[a] };
-                let v = if ok { p[a] } else { f32::NEG_INFINITY };
-                hi[a] = if v > hi[a] { v } else { hi[a] };
+                if p[a] < lo[a] {
+                    lo[a] = p[a];
+                }
+                if p[a] > hi[a] {
+                    hi[a] = p[a];
+                }
             }
         }
         (lo, hi, n)
