@@ -69,6 +69,9 @@ fn bench(c: &mut Criterion) {
     g.bench_function("ransac_plane_5mm_1000it_bin_scene", |b| {
         b.iter(|| ransac_plane(black_box(&scene), &cfg))
     });
+    g.bench_function(format!("dbscan_8mm_40_bin_scene_{}pts", scene.len()), |b| {
+        b.iter(|| dbscan(black_box(&scene.points), 0.008, 40, Border::First))
+    });
     g.bench_function("dbscan_8mm_40_bin_scene_nofloor", |b| {
         b.iter(|| dbscan(black_box(&nofloor.points), 0.008, 40, Border::First))
     });
@@ -96,6 +99,19 @@ fn bench(c: &mut Criterion) {
         g.bench_function("ground_grid_1m_lidar_frame", |b| {
             b.iter(|| ground_split(black_box(&lidar), &cfg).expect("ground"))
         });
+        // RANSAC on the 120 k-point frame: the road, 20 cm, all 1000 iterations.
+        let road = RansacConfig {
+            threshold: 0.2,
+            max_iterations: 1000,
+            probability: 1.0,
+            axis: None,
+            refine: true,
+            seed: 12345,
+        };
+        g.bench_function(
+            format!("ransac_plane_0.2m_1000it_lidar_frame_{}pts", lidar.len()),
+            |b| b.iter(|| ransac_plane(black_box(&lidar), &road)),
+        );
         // `graphs/lidar.yaml`'s clustering; the whole frame (ground included) as well.
         g.bench_function("dbscan_0.9m_8_lidar_noground", |b| {
             b.iter(|| dbscan(black_box(&noground.points), 0.9, 8, Border::First))
