@@ -692,16 +692,7 @@ impl<'a> Scene<'a> {
     /// The finite points of `cloud` inside the box `[lo, hi]`, indexed for nearest points
     /// closer than `max_distance` (the coherence's `maximum_distance_m`).
     pub fn new(cloud: &'a PointCloud, lo: [f64; 3], hi: [f64; 3], max_distance: f64) -> Scene<'a> {
-        let subset: Vec<usize> = (0..cloud.len())
-            .filter(|&i| {
-                let p = cloud.points[i];
-                (0..3).all(|k| {
-                    let v = f64::from(p[k]);
-                    v >= lo[k] && v <= hi[k]
-                })
-            })
-            .collect();
-        Scene::of_subset(cloud, subset, max_distance, None)
+        Scene::with_normals(cloud, lo, hi, max_distance, None)
     }
 
     /// [`Scene::new`]; when `cloud` has no normals and `normals_k` is set, normals are
