@@ -82,11 +82,6 @@ impl Cells {
         })
     }
 
-    /// The cells' side, metres.
-    pub fn side(&self) -> f64 {
-        self.side
-    }
-
     /// Number of cells (empty ones included).
     pub fn len(&self) -> usize {
         self.starts.len() - 1
@@ -145,7 +140,7 @@ impl Cells {
     }
 
     /// Calls `f` with every point of the 3 × 3 × 3 cells around position `q` and its cloud
-    /// index, until `f` returns false. Every point within [`Cells::side`] of `q` is among
+    /// index, until `f` returns false. Every point within the cell side of `q` is among
     /// them (up to rounding in `q / side`).
     #[inline]
     pub fn for_each_point_near(&self, q: &[f64; 3], mut f: impl FnMut(&[f64; 3], usize) -> bool) {

@@ -206,6 +206,29 @@ mod tests {
 
     const MOTIONS: [&str; 7] = ["free", "x", "y", "z", "roll", "pitch", "yaw"];
 
+    /// Tracks `n` sequences of `motion` with `class` moving (`None`: drawn), prints the
+    /// row labelled `label`, notes in `failures` what must hold for any setting (position
+    /// RMSE below 1 cm, the tracker on object 0 in every sequence), and returns the RMSE.
+    fn scored_row(
+        motion: &str,
+        label: &str,
+        class: Option<&str>,
+        n: usize,
+        track: &str,
+        failures: &mut Vec<String>,
+    ) -> [f64; 6] {
+        let m = tabletop_tracking(motion, class, n, track);
+        let r = rmse_of(&m);
+        println!("{}", row(motion, label, &r, &m));
+        if !r[..3].iter().all(|e| *e < 0.01) {
+            failures.push(format!("{motion}/{label}: position RMSE {r:?} m"));
+        }
+        for s in off_object(&m) {
+            failures.push(format!("{motion}/{label}: off object 0 in {s}"));
+        }
+        r
+    }
+
     /// A sweep for studying the tracker (what docs/performance.md reports): every motion
     /// of `FLOW_PF_MOTIONS` (default all), object 0 of each class of `FLOW_PF_CLASSES`
     /// (default all five; `random` draws it), `FLOW_PF_SEQUENCES` scenes each (default
@@ -227,15 +250,7 @@ mod tests {
         for class in classes.split(',') {
             for motion in motions.split(',') {
                 let c = (class != "random").then_some(class);
-                let m = tabletop_tracking(motion, c, n, &track);
-                let r = rmse_of(&m);
-                println!("{}", row(motion, class, &r, &m));
-                if !r[..3].iter().all(|e| *e < 0.01) {
-                    failures.push(format!("{motion}/{class}: position {r:?}"));
-                }
-                for s in off_object(&m) {
-                    failures.push(format!("{motion}/{class}: off object 0 in {s}"));
-                }
+                scored_row(motion, class, c, n, &track, &mut failures);
             }
         }
         assert!(failures.is_empty(), "{failures:#?}");
@@ -290,15 +305,7 @@ mod tests {
         let mut failures = Vec::new();
         for motion in MOTIONS {
             for class in OBSERVABLE {
-                let m = tabletop_tracking(motion, Some(class), 3, "");
-                let r = rmse_of(&m);
-                println!("{}", row(motion, class, &r, &m));
-                if !r[..3].iter().all(|e| *e < 0.01) {
-                    failures.push(format!("{motion}/{class}: position RMSE {r:?} m"));
-                }
-                for s in off_object(&m) {
-                    failures.push(format!("{motion}/{class}: off object 0 in {s}"));
-                }
+                let r = scored_row(motion, class, Some(class), 3, "", &mut failures);
                 let Some(lim) = limits.get(&(motion.to_string(), class.to_string())) else {
                     failures.push(format!("{motion}/{class}: no limits"));
                     continue;
