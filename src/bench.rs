@@ -101,6 +101,9 @@ fn pointnet(reps: usize, json: bool) -> Result<(), String> {
         (r(ms[ms.len() / 2]), r(ms[0]), r(ms[ms.len() - 1]), ms.len())
     };
     let threads = rayon::current_num_threads();
+    // Medians of the step's forward pass, backward pass and update, each on its own.
+    let phase = |k: usize| stats(t.phases.iter().map(|p| p[k]).collect(), 1.0).0;
+    let (forward, backward, update) = (phase(0), phase(1), phase(2));
     let rows = [
         ("train_step", stats(t.train_step.clone(), 1.0)),
         (
@@ -111,7 +114,7 @@ fn pointnet(reps: usize, json: bool) -> Result<(), String> {
     ];
     for (op, (median, min, max, reps)) in rows {
         if json {
-            let line = json!({
+            let mut line = json!({
                 "tool": concat!("flow-", env!("CARGO_PKG_VERSION")),
                 "op": op,
                 "data": format!("random {batch}x{points} pts, k=4"),
@@ -122,11 +125,22 @@ fn pointnet(reps: usize, json: bool) -> Result<(), String> {
                 "threads": threads,
                 "params": t.parameters,
             });
+            if op == "train_step" {
+                line["forward_median_ms"] = json!(forward);
+                line["backward_median_ms"] = json!(backward);
+                line["update_median_ms"] = json!(update);
+            }
             println!("{line}");
         } else {
             println!(
                 "{op:<20} median {median:>10.3} ms  (min {min:.3}, max {max:.3}, {reps} reps, {threads} threads)"
             );
+            if op == "train_step" {
+                println!(
+                    "{:<20} forward {forward:.1} ms, backward {backward:.1} ms, update {update:.1} ms (medians)",
+                    ""
+                );
+            }
         }
     }
     Ok(())

@@ -35,25 +35,31 @@ pub fn with_data<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> CResult<R> {
     }
 }
 
-/// Per-column sums of `f(row, column, value)` over the rows of a row-major `(m, c)` matrix,
-/// accumulated in f64 per block and added in block order.
-fn column_sums(x: &[f32], c: usize, f: impl Fn(usize, f32) -> f64 + Sync) -> Vec<f64> {
-    let partial: Vec<Vec<f64>> = x
-        .par_chunks(BLOCK * c)
-        .map(|rows| {
-            let mut s = vec![0.0f64; c];
-            for row in rows.chunks_exact(c) {
-                for (j, (acc, &v)) in s.iter_mut().zip(row).enumerate() {
-                    *acc += f(j, v);
-                }
-            }
-            s
+/// Per-column sums over `(m, c)` row-major data seen as blocks of [`BLOCK`] rows: `add`
+/// adds one block (given its rows of every input, flat) into `k` f32 accumulators of `c`
+/// columns each; the block sums are then added in f64, in block order, so the result
+/// does not depend on the thread count. Written as slice loops so that they vectorise.
+fn block_column_sums(
+    rows: usize,
+    c: usize,
+    k: usize,
+    add: impl Fn(std::ops::Range<usize>, &mut [Vec<f32>]) + Sync,
+) -> Vec<Vec<f64>> {
+    let blocks = rows.div_ceil(BLOCK);
+    let partial: Vec<Vec<Vec<f32>>> = (0..blocks)
+        .into_par_iter()
+        .map(|b| {
+            let mut acc = vec![vec![0.0f32; c]; k];
+            add(b * BLOCK * c..((b + 1) * BLOCK).min(rows) * c, &mut acc);
+            acc
         })
         .collect();
-    let mut out = vec![0.0f64; c];
+    let mut out = vec![vec![0.0f64; c]; k];
     for p in partial {
-        for (o, v) in out.iter_mut().zip(p) {
-            *o += v;
+        for (o, a) in out.iter_mut().zip(p) {
+            for (o, a) in o.iter_mut().zip(a) {
+                *o += f64::from(a);
+            }
         }
     }
     out
@@ -61,19 +67,25 @@ fn column_sums(x: &[f32], c: usize, f: impl Fn(usize, f32) -> f64 + Sync) -> Vec
 
 /// Mean and biased variance of every column of a row-major `(m, c)` matrix.
 pub fn column_stats(x: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
-    let m = (x.len() / c.max(1)).max(1) as f64;
-    let mean: Vec<f64> = column_sums(x, c, |_, v| f64::from(v))
-        .into_iter()
-        .map(|s| s / m)
-        .collect();
-    let var = column_sums(x, c, |j, v| {
-        let d = f64::from(v) - mean[j];
-        d * d
+    let rows = x.len() / c.max(1);
+    let m = rows.max(1) as f64;
+    let sums = block_column_sums(rows, c, 1, |r, acc| {
+        for row in x[r].chunks_exact(c) {
+            for (a, &v) in acc[0].iter_mut().zip(row) {
+                *a += v;
+            }
+        }
     });
-    (
-        mean.iter().map(|&v| v as f32).collect(),
-        var.into_iter().map(|v| (v / m) as f32).collect(),
-    )
+    let mean: Vec<f32> = sums[0].iter().map(|s| (s / m) as f32).collect();
+    let sq = block_column_sums(rows, c, 1, |r, acc| {
+        for row in x[r].chunks_exact(c) {
+            for ((a, &v), &mu) in acc[0].iter_mut().zip(row).zip(&mean) {
+                let d = v - mu;
+                *a += d * d;
+            }
+        }
+    });
+    (mean, sq[0].iter().map(|v| (v / m) as f32).collect())
 }
 
 /// Training-mode batch norm of an `(M, C)` matrix with the batch's own statistics, then an
@@ -131,33 +143,56 @@ impl CustomOp3 for BatchNormTrain {
         let (dx, dgamma, dbeta) = with_data(x, |x| {
             with_data(res, |y| {
                 with_data(grad, |dy| {
-                    let m = (x.len() / c.max(1)).max(1);
+                    let m = x.len() / c.max(1);
                     let mean = &self.mean;
                     let inv = &self.inv_std;
-                    // dŷ = dy masked by the ReLU; x̂ = (x − μ)·inv.
-                    let dyh = |i: usize| {
-                        if relu && y[i] <= 0.0 { 0.0 } else { dy[i] }
-                    };
-                    let sums = block_sums2(x.len(), c, |i, j| {
-                        let d = dyh(i);
-                        (f64::from(d), f64::from(d * (x[i] - mean[j]) * inv[j]))
+                    // dŷ = dy masked by the ReLU (y > 0 where it passes); x̂ = (x − μ)·inv.
+                    let floor = if relu { 0.0 } else { f32::NEG_INFINITY };
+                    let sums = block_column_sums(m, c, 2, |r, acc| {
+                        let [sb, sg] = acc else { unreachable!() };
+                        let rows = x[r.clone()]
+                            .chunks_exact(c)
+                            .zip(y[r.clone()].chunks_exact(c))
+                            .zip(dy[r].chunks_exact(c));
+                        let (mean, inv) = (&mean[..c], &inv[..c]);
+                        let (sb, sg) = (&mut sb[..c], &mut sg[..c]);
+                        for ((xr, yr), dr) in rows {
+                            // Slices of length exactly c: no bounds checks, vectorised.
+                            let (xr, yr, dr) = (&xr[..c], &yr[..c], &dr[..c]);
+                            for j in 0..c {
+                                // Loads first, then a select: no branch, so it vectorises.
+                                let (dv, yv) = (dr[j], yr[j]);
+                                let d = if yv > floor { dv } else { 0.0 };
+                                sb[j] += d;
+                                sg[j] += d * (xr[j] - mean[j]) * inv[j];
+                            }
+                        }
                     });
-                    let (dbeta, dgamma): (Vec<f64>, Vec<f64>) = sums.into_iter().unzip();
-                    let mf = m as f32;
+                    let mf = m.max(1) as f32;
                     let k: Vec<f32> = (0..c).map(|j| gamma[j] * inv[j] / mf).collect();
-                    let db: Vec<f32> = dbeta.iter().map(|&v| v as f32).collect();
-                    let dg: Vec<f32> = dgamma.iter().map(|&v| v as f32).collect();
+                    let db: Vec<f32> = sums[0].iter().map(|&v| v as f32).collect();
+                    let dg: Vec<f32> = sums[1].iter().map(|&v| v as f32).collect();
                     let mut dx = vec![0.0f32; x.len()];
                     dx.par_chunks_mut(BLOCK * c)
-                        .enumerate()
-                        .for_each(|(bi, out)| {
-                            let base = bi * BLOCK * c;
-                            for (r, row) in out.chunks_exact_mut(c).enumerate() {
-                                let o = base + r * c;
+                        .zip(x.par_chunks(BLOCK * c))
+                        .zip(y.par_chunks(BLOCK * c))
+                        .zip(dy.par_chunks(BLOCK * c))
+                        .for_each(|(((out, x), y), dy)| {
+                            let rows = out
+                                .chunks_exact_mut(c)
+                                .zip(x.chunks_exact(c))
+                                .zip(y.chunks_exact(c))
+                                .zip(dy.chunks_exact(c));
+                            let (mean, inv) = (&mean[..c], &inv[..c]);
+                            let (k, db, dg) = (&k[..c], &db[..c], &dg[..c]);
+                            for (((o, xr), yr), dr) in rows {
+                                let (o, xr) = (&mut o[..c], &xr[..c]);
+                                let (yr, dr) = (&yr[..c], &dr[..c]);
                                 for j in 0..c {
-                                    let i = o + j;
-                                    let xh = (x[i] - mean[j]) * inv[j];
-                                    row[j] = k[j] * (mf * dyh(i) - db[j] - xh * dg[j]);
+                                    let (dv, yv) = (dr[j], yr[j]);
+                                    let d = if yv > floor { dv } else { 0.0 };
+                                    let xh = (xr[j] - mean[j]) * inv[j];
+                                    o[j] = k[j] * (mf * d - db[j] - xh * dg[j]);
                                 }
                             }
                         });
@@ -174,38 +209,6 @@ impl CustomOp3 for BatchNormTrain {
     }
 }
 
-/// Two per-column sums at once, `f(flat index, column) -> (a, b)`, in fixed blocks.
-fn block_sums2(
-    len: usize,
-    c: usize,
-    f: impl Fn(usize, usize) -> (f64, f64) + Sync,
-) -> Vec<(f64, f64)> {
-    let rows = len / c.max(1);
-    let blocks = rows.div_ceil(BLOCK);
-    let partial: Vec<Vec<(f64, f64)>> = (0..blocks)
-        .into_par_iter()
-        .map(|b| {
-            let mut s = vec![(0.0f64, 0.0f64); c];
-            for r in b * BLOCK..((b + 1) * BLOCK).min(rows) {
-                for (j, acc) in s.iter_mut().enumerate() {
-                    let (u, v) = f(r * c + j, j);
-                    acc.0 += u;
-                    acc.1 += v;
-                }
-            }
-            s
-        })
-        .collect();
-    let mut out = vec![(0.0f64, 0.0f64); c];
-    for p in partial {
-        for (o, v) in out.iter_mut().zip(p) {
-            o.0 += v.0;
-            o.1 += v.1;
-        }
-    }
-    out
-}
-
 /// `act(x · scale + shift)` per column of a row-major matrix, in parallel row blocks.
 pub fn affine_rows(x: &[f32], scale: &[f32], shift: &[f32], relu: bool) -> Vec<f32> {
     let c = scale.len();
@@ -213,7 +216,9 @@ pub fn affine_rows(x: &[f32], scale: &[f32], shift: &[f32], relu: bool) -> Vec<f
     out.par_chunks_mut(BLOCK * c)
         .zip(x.par_chunks(BLOCK * c))
         .for_each(|(o, xi)| {
+            let (scale, shift) = (&scale[..c], &shift[..c]);
             for (orow, xrow) in o.chunks_exact_mut(c).zip(xi.chunks_exact(c)) {
+                let (orow, xrow) = (&mut orow[..c], &xrow[..c]);
                 for j in 0..c {
                     let v = xrow[j] * scale[j] + shift[j];
                     orow[j] = if relu { v.max(0.0) } else { v };

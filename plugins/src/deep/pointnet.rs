@@ -585,6 +585,9 @@ impl Plugin for PointNetPlugin {
 pub struct BenchTimes {
     /// Milliseconds per training step.
     pub train_step: Vec<f64>,
+    /// The same steps split into forward pass (loss included), backward pass and Adam
+    /// update, in milliseconds.
+    pub phases: Vec<[f64; 3]>,
     /// Milliseconds per batched inference pass (divide by `batch` for one cloud).
     pub inference_batch: Vec<f64>,
     /// Trainable values.
@@ -611,6 +614,7 @@ pub fn bench(batch: usize, points: usize, reps: usize) -> Result<BenchTimes, Str
     let refs: Vec<&[[f32; 3]]> = clouds.iter().map(Vec::as_slice).collect();
     let classes: Vec<usize> = (0..batch).map(|i| i % 4).collect();
     let mut opt = super::optim::Optimizer::new(super::optim::Kind::adam(), &net.store);
+    let mut phases = Vec::new();
     let mut step = |i: usize| -> Result<f64, String> {
         let t = std::time::Instant::now();
         let loss = net
@@ -621,14 +625,19 @@ pub fn bench(batch: usize, points: usize, reps: usize) -> Result<BenchTimes, Str
                 &mut flow_core::seed::rng(i as u64),
             )
             .map_err(ce)?;
+        let t1 = t.elapsed().as_secs_f64() * 1e3;
         let grads = loss.backward().map_err(ce)?;
+        let t2 = t.elapsed().as_secs_f64() * 1e3;
         opt.step(&net.store, &grads, 0.001).map_err(ce)?;
-        Ok(t.elapsed().as_secs_f64() * 1e3)
+        let t3 = t.elapsed().as_secs_f64() * 1e3;
+        phases.push([t1, t2 - t1, t3 - t2]);
+        Ok(t3)
     };
     step(0)?;
     let train_step = (1..=reps.max(1))
         .map(&mut step)
         .collect::<Result<Vec<_>, _>>()?;
+    phases.remove(0);
     let infer = || -> Result<f64, String> {
         let t = std::time::Instant::now();
         net.probabilities(&refs).map_err(ce)?;
@@ -640,6 +649,7 @@ pub fn bench(batch: usize, points: usize, reps: usize) -> Result<BenchTimes, Str
         .collect::<Result<Vec<_>, _>>()?;
     Ok(BenchTimes {
         train_step,
+        phases,
         inference_batch,
         parameters: net.parameters(),
     })
