@@ -7,7 +7,8 @@ use std::collections::HashMap;
 use candle_core::{DType, Device, Tensor, Var};
 use rand::Rng;
 
-use super::ops::{AffineRows, BatchNormTrain, column_stats, with_data};
+use super::dense_bn::{AffineMax, dense_bn_max_train, dense_bn_train};
+use super::ops::{AffineRows, BatchNormTrain, MaxOverPoints, column_stats, with_data};
 
 type CResult<T> = candle_core::Result<T>;
 
@@ -206,29 +207,42 @@ impl BatchNorm {
         })
     }
 
+    /// Evaluation mode's per-column scale and shift (running statistics folded in).
+    fn eval_affine(&self) -> CResult<(Vec<f32>, Vec<f32>)> {
+        let g = self.gamma.to_vec1::<f32>()?;
+        let b = self.beta.to_vec1::<f32>()?;
+        let rm = self.running_mean.to_vec1::<f32>()?;
+        let rv = self.running_var.to_vec1::<f32>()?;
+        let scale: Vec<f32> = (0..g.len())
+            .map(|j| g[j] / (rv[j] + self.eps).sqrt())
+            .collect();
+        let shift: Vec<f32> = (0..g.len()).map(|j| b[j] - rm[j] * scale[j]).collect();
+        Ok((scale, shift))
+    }
+
+    /// Moves the running averages towards a batch's statistics by `momentum`.
+    fn update_running(&self, mean: &[f32], var: &[f32], momentum: f64) -> CResult<()> {
+        let m = momentum as f32;
+        let blend = |running: &Var, batch: &[f32]| -> CResult<()> {
+            let r = running.to_vec1::<f32>()?;
+            let v: Vec<f32> = r
+                .iter()
+                .zip(batch)
+                .map(|(r, b)| r * (1.0 - m) + b * m)
+                .collect();
+            running.set(&Tensor::from_vec(v, batch.len(), &Device::Cpu)?)
+        };
+        blend(&self.running_mean, mean)?;
+        blend(&self.running_var, var)
+    }
+
     /// Normalises `x` (`(M, C)`), then applies a ReLU when `relu`.
     pub fn forward(&self, x: &Tensor, pass: Pass, relu: bool) -> CResult<Tensor> {
         let c = self.gamma.elem_count();
         match pass {
             Pass::Train { momentum } => {
                 let (mean, var) = with_data(x, |d| column_stats(d, c))?;
-                let m = momentum as f32;
-                let rm = self.running_mean.to_vec1::<f32>()?;
-                let rv = self.running_var.to_vec1::<f32>()?;
-                let nm: Vec<f32> = rm
-                    .iter()
-                    .zip(&mean)
-                    .map(|(r, b)| r * (1.0 - m) + b * m)
-                    .collect();
-                let nv: Vec<f32> = rv
-                    .iter()
-                    .zip(&var)
-                    .map(|(r, b)| r * (1.0 - m) + b * m)
-                    .collect();
-                self.running_mean
-                    .set(&Tensor::from_vec(nm, c, &Device::Cpu)?)?;
-                self.running_var
-                    .set(&Tensor::from_vec(nv, c, &Device::Cpu)?)?;
+                self.update_running(&mean, &var, momentum)?;
                 let op = BatchNormTrain {
                     inv_std: var.iter().map(|v| 1.0 / (v + self.eps).sqrt()).collect(),
                     mean,
@@ -238,12 +252,7 @@ impl BatchNorm {
                     .apply_op3(self.gamma.as_tensor(), self.beta.as_tensor(), op)
             }
             Pass::Eval => {
-                let g = self.gamma.to_vec1::<f32>()?;
-                let b = self.beta.to_vec1::<f32>()?;
-                let rm = self.running_mean.to_vec1::<f32>()?;
-                let rv = self.running_var.to_vec1::<f32>()?;
-                let scale: Vec<f32> = (0..c).map(|j| g[j] / (rv[j] + self.eps).sqrt()).collect();
-                let shift: Vec<f32> = (0..c).map(|j| b[j] - rm[j] * scale[j]).collect();
+                let (scale, shift) = self.eval_affine()?;
                 x.contiguous()?
                     .apply_op1_no_bwd(&AffineRows { scale, shift, relu })
             }
@@ -277,9 +286,64 @@ impl Block {
         })
     }
 
-    /// `relu(bn(x · W))`.
+    /// `relu(bn(x · W))`; in training as one fused op ([`dense_bn_train`]).
     pub fn forward(&self, x: &Tensor, pass: Pass) -> CResult<Tensor> {
-        self.bn.forward(&self.dense.forward(x)?, pass, true)
+        match pass {
+            Pass::Train { momentum } if self.dense.b.is_none() => {
+                let bn = &self.bn;
+                let (y, mean, var) = dense_bn_train(
+                    x,
+                    self.dense.w.as_tensor(),
+                    bn.gamma.as_tensor(),
+                    bn.beta.as_tensor(),
+                    bn.eps,
+                    true,
+                )?;
+                bn.update_running(&mean, &var, momentum)?;
+                Ok(y)
+            }
+            _ => self.bn.forward(&self.dense.forward(x)?, pass, true),
+        }
+    }
+
+    /// `relu(bn(x · W))` max-pooled over the points of each of `clouds` clouds (rows
+    /// `b·N .. (b+1)·N` of x are cloud b): `(B, C)`. In training one fused op
+    /// ([`dense_bn_max_train`]) that never forms the `(B·N, C)` activation.
+    pub fn forward_max(&self, x: &Tensor, clouds: usize, pass: Pass) -> CResult<Tensor> {
+        match pass {
+            Pass::Train { momentum } if self.dense.b.is_none() => {
+                let bn = &self.bn;
+                let (y, mean, var) = dense_bn_max_train(
+                    x,
+                    self.dense.w.as_tensor(),
+                    bn.gamma.as_tensor(),
+                    bn.beta.as_tensor(),
+                    bn.eps,
+                    clouds,
+                )?;
+                bn.update_running(&mean, &var, momentum)?;
+                Ok(y)
+            }
+            Pass::Eval => {
+                // No gradient: the max of the affine map straight from x · W.
+                let (scale, shift) = self.bn.eval_affine()?;
+                self.dense
+                    .forward(x)?
+                    .contiguous()?
+                    .apply_op1_no_bwd(&AffineMax {
+                        scale,
+                        shift,
+                        relu: true,
+                        clouds,
+                    })
+            }
+            _ => {
+                let h = self.forward(x, pass)?;
+                let (m, c) = h.dims2()?;
+                h.reshape((clouds, m / clouds.max(1), c))?
+                    .apply_op1(MaxOverPoints)
+            }
+        }
     }
 }
 
@@ -305,6 +369,44 @@ pub fn dropout(x: &Tensor, keep: f32, pass: Pass, rng: &mut impl Rng) -> CResult
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A block's pooled forward pass equals its plain one followed by the max over the
+    /// points, in training (same running statistics after) and in evaluation.
+    #[test]
+    fn pooled_block_matches_block_then_max() -> CResult<()> {
+        let mut r = flow_core::seed::rng(5);
+        let (b, n, k, c) = (2, 50, 3, 8);
+        let data: Vec<f32> = (0..b * n * k).map(|_| r.random_range(-1.0..1.0)).collect();
+        let x = Tensor::from_vec(data, (b * n, k), &Device::Cpu)?;
+        let blocks: Vec<Block> = (0..2)
+            .map(|_| {
+                Block::new(
+                    &mut Store::new(),
+                    "conv",
+                    k,
+                    c,
+                    &mut flow_core::seed::rng(6),
+                )
+            })
+            .collect::<CResult<_>>()?;
+        let train = Pass::Train { momentum: 0.5 };
+        for pass in [train, Pass::Eval] {
+            let pooled = blocks[0].forward_max(&x, b, pass)?;
+            let plain = blocks[1]
+                .forward(&x, pass)?
+                .reshape((b, n, c))?
+                .apply_op1(MaxOverPoints)?;
+            let d = (pooled - plain)?
+                .abs()?
+                .flatten_all()?
+                .max(0)?
+                .to_scalar::<f32>()?;
+            assert!(d < 1e-6, "{pass:?}: {d}");
+            let (s0, s1) = (blocks[0].bn.eval_affine()?, blocks[1].bn.eval_affine()?);
+            assert_eq!(s0, s1);
+        }
+        Ok(())
+    }
 
     #[test]
     fn store_round_trips_and_refuses_other_shapes() -> CResult<()> {

@@ -9,6 +9,7 @@
 //! labels every object of a frame in one forward pass.
 
 pub mod conv3d;
+pub mod dense_bn;
 pub mod layers;
 pub mod net;
 pub mod ops;

@@ -138,68 +138,25 @@ impl CustomOp3 for BatchNormTrain {
     ) -> CResult<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let c = self.mean.len();
         let shape = x.shape().clone();
-        let relu = self.relu;
         let gamma = gamma.to_vec1::<f32>()?;
         let (dx, dgamma, dbeta) = with_data(x, |x| {
             with_data(res, |y| {
                 with_data(grad, |dy| {
-                    let m = x.len() / c.max(1);
-                    let mean = &self.mean;
-                    let inv = &self.inv_std;
-                    // dŷ = dy masked by the ReLU (y > 0 where it passes); x̂ = (x − μ)·inv.
-                    let floor = if relu { 0.0 } else { f32::NEG_INFINITY };
-                    let sums = block_column_sums(m, c, 2, |r, acc| {
-                        let [sb, sg] = acc else { unreachable!() };
-                        let rows = x[r.clone()]
-                            .chunks_exact(c)
-                            .zip(y[r.clone()].chunks_exact(c))
-                            .zip(dy[r].chunks_exact(c));
-                        let (mean, inv) = (&mean[..c], &inv[..c]);
-                        let (sb, sg) = (&mut sb[..c], &mut sg[..c]);
-                        for ((xr, yr), dr) in rows {
-                            // Slices of length exactly c: no bounds checks, vectorised.
-                            let (xr, yr, dr) = (&xr[..c], &yr[..c], &dr[..c]);
-                            for j in 0..c {
-                                // Loads first, then a select: no branch, so it vectorises.
-                                let (dv, yv) = (dr[j], yr[j]);
-                                let d = if yv > floor { dv } else { 0.0 };
-                                sb[j] += d;
-                                sg[j] += d * (xr[j] - mean[j]) * inv[j];
-                            }
-                        }
-                    });
-                    let mf = m.max(1) as f32;
-                    let k: Vec<f32> = (0..c).map(|j| gamma[j] * inv[j] / mf).collect();
-                    let db: Vec<f32> = sums[0].iter().map(|&v| v as f32).collect();
-                    let dg: Vec<f32> = sums[1].iter().map(|&v| v as f32).collect();
-                    let mut dx = vec![0.0f32; x.len()];
-                    dx.par_chunks_mut(BLOCK * c)
-                        .zip(x.par_chunks(BLOCK * c))
-                        .zip(y.par_chunks(BLOCK * c))
-                        .zip(dy.par_chunks(BLOCK * c))
-                        .for_each(|(((out, x), y), dy)| {
-                            let rows = out
-                                .chunks_exact_mut(c)
-                                .zip(x.chunks_exact(c))
-                                .zip(y.chunks_exact(c))
-                                .zip(dy.chunks_exact(c));
-                            let (mean, inv) = (&mean[..c], &inv[..c]);
-                            let (k, db, dg) = (&k[..c], &db[..c], &dg[..c]);
-                            for (((o, xr), yr), dr) in rows {
-                                let (o, xr) = (&mut o[..c], &xr[..c]);
-                                let (yr, dr) = (&yr[..c], &dr[..c]);
-                                for j in 0..c {
-                                    let (dv, yv) = (dr[j], yr[j]);
-                                    let d = if yv > floor { dv } else { 0.0 };
-                                    let xh = (xr[j] - mean[j]) * inv[j];
-                                    o[j] = k[j] * (mf * d - db[j] - xh * dg[j]);
-                                }
-                            }
-                        });
-                    (dx, dg, db)
+                    if gamma.len() != c || x.len() != y.len() || x.len() != dy.len() {
+                        bail!("batch norm backward: shapes do not match {c} channels");
+                    }
+                    Ok(bn_backward(
+                        x,
+                        y,
+                        dy,
+                        &gamma,
+                        &self.mean,
+                        &self.inv_std,
+                        self.relu,
+                    ))
                 })
             })
-        })???;
+        })????;
         let dev = x.device();
         Ok((
             Some(Tensor::from_vec(dx, shape, dev)?),
@@ -207,6 +164,72 @@ impl CustomOp3 for BatchNormTrain {
             Some(Tensor::from_vec(dbeta, c, dev)?),
         ))
     }
+}
+
+/// The backward pass of training-mode batch norm (+ ReLU) on a row-major `(M, C)` matrix:
+/// from x, the output y and its gradient dy, the gradients of x, γ and β. `mean` and
+/// `inv_std` are the batch's; slices must agree in length (`C` = `gamma.len()`).
+pub fn bn_backward(
+    x: &[f32],
+    y: &[f32],
+    dy: &[f32],
+    gamma: &[f32],
+    mean: &[f32],
+    inv_std: &[f32],
+    relu: bool,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let c = gamma.len();
+    let m = x.len() / c.max(1);
+    let (mean, inv) = (&mean[..c], &inv_std[..c]);
+    // dŷ = dy masked by the ReLU (y > 0 where it passes); x̂ = (x − μ)·inv.
+    let floor = if relu { 0.0 } else { f32::NEG_INFINITY };
+    let sums = block_column_sums(m, c, 2, |r, acc| {
+        let [sb, sg] = acc else { unreachable!() };
+        let rows = x[r.clone()]
+            .chunks_exact(c)
+            .zip(y[r.clone()].chunks_exact(c))
+            .zip(dy[r].chunks_exact(c));
+        let (sb, sg) = (&mut sb[..c], &mut sg[..c]);
+        for ((xr, yr), dr) in rows {
+            // Slices of length exactly c: no bounds checks, vectorised.
+            let (xr, yr, dr) = (&xr[..c], &yr[..c], &dr[..c]);
+            for j in 0..c {
+                // Loads first, then a select: no branch, so it vectorises.
+                let (dv, yv) = (dr[j], yr[j]);
+                let d = if yv > floor { dv } else { 0.0 };
+                sb[j] += d;
+                sg[j] += d * (xr[j] - mean[j]) * inv[j];
+            }
+        }
+    });
+    let mf = m.max(1) as f32;
+    let k: Vec<f32> = (0..c).map(|j| gamma[j] * inv[j] / mf).collect();
+    let db: Vec<f32> = sums[0].iter().map(|&v| v as f32).collect();
+    let dg: Vec<f32> = sums[1].iter().map(|&v| v as f32).collect();
+    let mut dx = vec![0.0f32; x.len()];
+    dx.par_chunks_mut(BLOCK * c)
+        .zip(x.par_chunks(BLOCK * c))
+        .zip(y.par_chunks(BLOCK * c))
+        .zip(dy.par_chunks(BLOCK * c))
+        .for_each(|(((out, x), y), dy)| {
+            let rows = out
+                .chunks_exact_mut(c)
+                .zip(x.chunks_exact(c))
+                .zip(y.chunks_exact(c))
+                .zip(dy.chunks_exact(c));
+            let (k, db, dg) = (&k[..c], &db[..c], &dg[..c]);
+            for (((o, xr), yr), dr) in rows {
+                let (o, xr) = (&mut o[..c], &xr[..c]);
+                let (yr, dr) = (&yr[..c], &dr[..c]);
+                for j in 0..c {
+                    let (dv, yv) = (dr[j], yr[j]);
+                    let d = if yv > floor { dv } else { 0.0 };
+                    let xh = (xr[j] - mean[j]) * inv[j];
+                    o[j] = k[j] * (mf * d - db[j] - xh * dg[j]);
+                }
+            }
+        });
+    (dx, dg, db)
 }
 
 /// `act(x · scale + shift)` per column of a row-major matrix, in parallel row blocks.

@@ -22,7 +22,6 @@ use super::layers::{Block, Dense, Pass, Store, dropout};
 use super::net::{
     Architecture, DeepNode, LoopConfig, Network, OptimizerConfig, objects_in, objects_out,
 };
-use super::ops::MaxOverPoints;
 use super::recipe::{Augment, Axis, Centre, Recipe, Sampling, Scale};
 
 type CResult<T> = candle_core::Result<T>;
@@ -270,13 +269,14 @@ impl TNet {
 
     /// The transforms `(B, k, k)` of `x`, `(B·N, k)` rows of `b` clouds.
     pub fn forward(&self, x: &Tensor, b: usize, pass: Pass) -> CResult<Tensor> {
+        let Some((last, first)) = self.convs.split_last() else {
+            candle_core::bail!("T-net without layers");
+        };
         let mut h = x.clone();
-        for c in &self.convs {
+        for c in first {
             h = c.forward(&h, pass)?;
         }
-        let n = h.dim(0)? / b;
-        let c = h.dim(1)?;
-        let mut g = h.reshape((b, n, c))?.apply_op1(MaxOverPoints)?;
+        let mut g = last.forward_max(&h, b, pass)?;
         for f in &self.fcs {
             g = f.forward(&g, pass)?;
         }
@@ -397,11 +397,13 @@ impl PointNet {
         let c = h.dim(1)?;
         let t_feat = self.tnet_feat.forward(&h, b, pass)?;
         h = h.reshape((b, n, c))?.matmul(&t_feat)?.reshape((b * n, c))?;
-        for l in &self.mlp2 {
+        let Some((last, first)) = self.mlp2.split_last() else {
+            candle_core::bail!("PointNet without a second MLP");
+        };
+        for l in first {
             h = l.forward(&h, pass)?;
         }
-        let c = h.dim(1)?;
-        let global = h.reshape((b, n, c))?.apply_op1(MaxOverPoints)?;
+        let global = last.forward_max(&h, b, pass)?;
         let mut g = global.clone();
         let mut rng = rng;
         for l in &self.fc {

@@ -119,6 +119,58 @@ impl Grid {
     }
 }
 
+/// The angle bins without `acos`: PCL bins an angle as `round(acos(u) / (π/2) · 63)`, and
+/// since `acos` decreases, that bin is the number of thresholds `cos((k + ½)·h)`
+/// (`h = (π/2) / 63`, k = 0..62) that are ≥ u. Bins may differ from `acos` only where u is
+/// within an ulp of a threshold. `acosf` was an eighth of ESF's time (`perf`), and a
+/// binary search over the thresholds as slow; instead a table over `CELLS` equal cells of
+/// u gives the count at each cell's low end, and one comparison corrects it, since no
+/// two thresholds are closer than a cell (the closest, near u = 1, are 6.2e-4 apart).
+struct AngleBins {
+    thresholds: [f32; BINSIZE - 1],
+    at_cell: Box<[u8; CELLS + 1]>,
+}
+
+const CELLS: usize = 2048;
+
+impl AngleBins {
+    fn new() -> AngleBins {
+        let h = std::f64::consts::FRAC_PI_2 / (BINSIZE - 1) as f64;
+        let mut thresholds = [0f32; BINSIZE - 1];
+        for (k, t) in thresholds.iter_mut().enumerate() {
+            *t = ((k as f64 + 0.5) * h).cos() as f32;
+        }
+        debug_assert!(
+            thresholds
+                .windows(2)
+                .all(|w| w[0] - w[1] > 1.0 / CELLS as f32)
+        );
+        let mut at_cell = Box::new([0u8; CELLS + 1]);
+        for (i, c) in at_cell.iter_mut().enumerate() {
+            let lo = i as f32 / CELLS as f32;
+            *c = thresholds.iter().filter(|&&t| t >= lo).count() as u8;
+        }
+        AngleBins {
+            thresholds,
+            at_cell,
+        }
+    }
+
+    /// The bin of the angle whose cosine is `u` (≥ 0); `None` for NaN or u > 1 (where
+    /// PCL's `acos` gives NaN and the triple is dropped).
+    #[inline]
+    fn of(&self, u: f32) -> Option<usize> {
+        if u.is_nan() || u > 1.0 {
+            return None;
+        }
+        // u · CELLS is exact (a power of two), so u lies in cell `i`'s [lo, lo + 1/CELLS).
+        let i = ((u * CELLS as f32) as usize).min(CELLS);
+        let n = usize::from(self.at_cell[i]);
+        // The smallest threshold ≥ lo is below u when u has passed it within the cell.
+        Some(n - usize::from(n > 0 && self.thresholds[n.saturating_sub(1)] < u))
+    }
+}
+
 /// PCL's `pcl_round` (`floor(v + 0.5)` for v ≥ 0) to a bin index; `None` for NaN,
 /// negative values or beyond 63.
 #[inline]
@@ -169,7 +221,7 @@ pub fn esf(points: &[[f32; 3]], samples: usize, rng: &mut impl Rng) -> Result<Ve
     let mut d3v: Vec<(f32, f32)> = Vec::with_capacity(samples);
     let mut h_ratio = [0f32; BINSIZE];
     let mut a3 = [[0f32; BINSIZE]; 3]; // in, out, mix
-    let pih = std::f32::consts::PI / 2.0;
+    let angle_bins = AngleBins::new();
     let max_attempts = samples.saturating_mul(1000).max(100_000);
     let mut attempts = 0usize;
     while d3v.len() < samples {
@@ -203,7 +255,7 @@ pub fn esf(points: &[[f32; 3]], samples: usize, rng: &mut impl Rng) -> Result<Ve
         v21 = v21.map(|v| v / a);
         v31 = v31.map(|v| v / b);
         v23 = v23.map(|v| v / cc);
-        let th = |x: V3, y: V3| bin(dot(x, y).abs().acos() / pih * (BINSIZE - 1) as f32);
+        let th = |x: V3, y: V3| angle_bins.of(dot(x, y).abs());
         let (Some(th1), Some(th2), Some(th3)) = (th(v21, v31), th(v23, v31), th(v23, v21)) else {
             continue;
         };
@@ -348,6 +400,46 @@ mod tests {
 
     fn cube() -> Vec<[f32; 3]> {
         box_surface([0.2, 0.1, 0.05], [0.0, 0.0, 0.6], 0.005)
+    }
+
+    /// The threshold search gives PCL's `round(acos(u) / (π/2) · 63)` wherever u is not
+    /// within rounding of a bin boundary, and drops what `acos` turns into NaN.
+    #[test]
+    fn angle_bins_match_acos() {
+        let bins = AngleBins::new();
+        let pih = std::f32::consts::PI / 2.0;
+        let mut r = flow_core::seed::rng(3);
+        let mut exact = 0;
+        for i in 0..200_000 {
+            let u = if i < 1001 {
+                i as f32 / 1000.0
+            } else {
+                r.random_range(0.0..=1.0f32)
+            };
+            let a = f64::from(u).acos() / std::f64::consts::FRAC_PI_2 * 63.0;
+            let by_acos = bin(u.acos() / pih * 63.0);
+            if (a - a.round()).abs() > 0.499 {
+                continue; // within rounding of a boundary: either bin is right
+            }
+            assert_eq!(bins.of(u), by_acos, "u = {u}");
+            exact += 1;
+        }
+        assert!(exact > 199_000);
+        // Against the plain count of thresholds ≥ u, everywhere, boundaries included.
+        for i in 0..=400_000 {
+            let u = i as f32 / 400_000.0;
+            let u = if i % 7 == 0 {
+                bins.thresholds[(i / 7) % 63]
+            } else {
+                u
+            };
+            let count = bins.thresholds.iter().filter(|&&t| t >= u).count();
+            assert_eq!(bins.of(u), Some(count), "u = {u}");
+        }
+        assert_eq!(bins.of(1.0), Some(0));
+        assert_eq!(bins.of(0.0), Some(63));
+        assert_eq!(bins.of(1.000_001), None);
+        assert_eq!(bins.of(f32::NAN), None);
     }
 
     #[test]
