@@ -227,7 +227,6 @@ enum Command {
 
 /// Runs the CLI with the plugins of `registry`; returns the process exit status.
 pub fn main_with(registry: Registry) -> i32 {
-    crate::memory::keep_freed_memory();
     // Shared with timely's workers when a sweep or comparison is spread over them.
     let registry = Arc::new(registry);
     let _ = tracing_subscriber::fmt()

@@ -13,7 +13,6 @@ mod cluster;
 mod compare;
 mod experiment;
 mod files;
-mod memory;
 mod report;
 mod sim;
 mod stats;
@@ -21,7 +20,6 @@ mod sweep;
 
 pub use cli::main_with;
 pub use flow_core::registry::Registry;
-pub use memory::keep_freed_memory;
 
 /// A registry holding every built-in plugin, plus the engine's `test.*` helpers.
 pub fn builtin_registry() -> Registry {

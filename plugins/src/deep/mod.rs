@@ -11,6 +11,7 @@
 pub mod conv3d;
 pub mod dense_bn;
 pub mod layers;
+pub mod memory;
 pub mod net;
 pub mod ops;
 pub mod optim;

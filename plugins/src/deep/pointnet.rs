@@ -331,6 +331,7 @@ pub fn bn_momentum(samples: u64, step: u64) -> f64 {
 impl PointNet {
     /// A freshly initialised network for `classes` classes.
     pub fn new(p: &PointNetParams, classes: usize, seed: u64) -> CResult<PointNet> {
+        super::memory::keep_freed_memory();
         let mut r = flow_core::seed::rng(seed);
         let w = Widths::scaled(p.width);
         let mut store = Store::new();

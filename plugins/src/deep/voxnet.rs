@@ -238,6 +238,7 @@ fn leaky(x: &Tensor) -> CResult<Tensor> {
 impl VoxNet {
     /// A freshly initialised network.
     pub fn new(p: &VoxNetParams, classes: usize, seed: u64) -> CResult<VoxNet> {
+        super::memory::keep_freed_memory();
         let mut r = flow_core::seed::rng(seed);
         let s = |v: usize| ((v as f64 * p.width).round() as usize).max(1);
         let (f1, f2, h) = (s(32), s(32), s(128));
