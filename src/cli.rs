@@ -227,6 +227,8 @@ enum Command {
 
 /// Runs the CLI with the plugins of `registry`; returns the process exit status.
 pub fn main_with(registry: Registry) -> i32 {
+    // Before any worker thread exists; see `deep::memory` for why and what it measured.
+    flow_plugins::deep::memory::share_one_arena();
     // Shared with timely's workers when a sweep or comparison is spread over them.
     let registry = Arc::new(registry);
     let _ = tracing_subscriber::fmt()

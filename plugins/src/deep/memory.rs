@@ -13,9 +13,16 @@
 //!
 //! The cost is that the resident size stays at its peak until the process ends, and that
 //! the heap fragments more: a million-point frame through `graphs/binpick.yaml` cost 3.5×
-//! its size under this policy against 2.8× without. So the policy is set only once a
+//! its size under this policy against 3.0× without. So the policy is set only once a
 //! network is built ([`PointNet::new`](super::pointnet::PointNet::new),
 //! [`VoxNet::new`](super::voxnet::VoxNet::new)), not for every graph.
+//!
+//! It only reaches glibc's main arena: the arenas of other threads are heaps of at most
+//! 64 MiB, so they `mmap` a 128 MiB block whatever the threshold, and `flow run` trains on
+//! a rayon worker. [`share_one_arena`], called by the command line at start-up, puts every
+//! thread on the main arena: PointNet's training in `flow compare` went from 42.5 to
+//! 23.2 s for 3 epochs on the primitive shapes, and `flow run graphs/binpick.yaml
+//! --threads 2` took the same time with it as without (0.89–0.91 s against 0.89 s).
 
 use std::sync::Once;
 
@@ -33,4 +40,15 @@ pub fn keep_freed_memory() {
             libc::mallopt(libc::M_TRIM_THRESHOLD, -1);
         }
     });
+}
+
+/// Puts every thread of the process on glibc's main arena (`M_ARENA_MAX` = 1), so that
+/// [`keep_freed_memory`] reaches all of them; a no-op on other C libraries. Call at
+/// start-up, before other threads allocate (a thread keeps the arena it started with).
+pub fn share_one_arena() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: sets one allocator parameter, at start-up (documented in `man 3 mallopt`).
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
+    }
 }
