@@ -216,10 +216,7 @@ impl CustomOp3 for DenseBnTrain {
         let (g, b) = gb.split_at(c);
         let scale: Vec<f32> = g.iter().zip(&inv_std).map(|(g, s)| g * s).collect();
         let shift: Vec<f32> = (0..c).map(|j| b[j] - mean[j] * scale[j]).collect();
-        let mut saved = self
-            .saved
-            .lock()
-            .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+        let mut saved = lock(&self.saved)?;
         let (out, shape) = match self.pool {
             Some(b) => {
                 if b == 0 || m % b != 0 {
@@ -252,10 +249,7 @@ impl CustomOp3 for DenseBnTrain {
     ) -> CResult<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (m, k) = x.dims2()?;
         let c = w.dim(1)?;
-        let saved = self
-            .saved
-            .lock()
-            .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+        let saved = lock(&self.saved)?;
         let gamma = gb.get(0)?.to_vec1::<f32>()?;
         // The batch norm's backward pass gives d(x · W); then the matmul's two products.
         let (dpre, dgamma, dbeta) = match self.pool {
@@ -345,38 +339,15 @@ fn pooled_bn_backward(
 }
 
 /// Training-mode `act(bn(x · W))` with the batch's own statistics, for x `(M, in)`, W
-/// `(in, C)`, γ and β `(C)`; also returns the batch's column means and biased variances
-/// (for the running averages).
+/// `(in, C)`, γ and β `(C)`: `(M, C)`. With `pool: Some(B)`, followed by the max over the
+/// points of each of B clouds (rows `b·N .. (b+1)·N` are cloud b): `(B, C)`, the gradient
+/// flowing to the first point holding each maximum, as
+/// [`MaxOverPoints`](super::ops::MaxOverPoints)'s. Also returns the batch's column means
+/// and biased variances (for the running averages).
 pub fn dense_bn_train(
     x: &Tensor,
     w: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    eps: f32,
-    relu: bool,
-) -> CResult<(Tensor, Vec<f32>, Vec<f32>)> {
-    dense_bn_op(x, w, gamma, beta, eps, relu, None)
-}
-
-/// [`dense_bn_train`] followed by the max over the points of each of `clouds` clouds
-/// (rows `b·N .. (b+1)·N` are cloud b): `(B, C)`; the gradient flows to the first point
-/// holding each maximum, as [`MaxOverPoints`](super::ops::MaxOverPoints)'s.
-pub fn dense_bn_max_train(
-    x: &Tensor,
-    w: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    eps: f32,
-    clouds: usize,
-) -> CResult<(Tensor, Vec<f32>, Vec<f32>)> {
-    dense_bn_op(x, w, gamma, beta, eps, true, Some(clouds))
-}
-
-fn dense_bn_op(
-    x: &Tensor,
-    w: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
+    (gamma, beta): (&Tensor, &Tensor),
     eps: f32,
     relu: bool,
     pool: Option<usize>,
@@ -390,38 +361,61 @@ fn dense_bn_op(
         saved: Arc::clone(&saved),
     };
     let y = x.contiguous()?.apply_op3(&w.contiguous()?, &gb, op)?;
-    let s = saved
-        .lock()
-        .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+    let s = lock(&saved)?;
     Ok((y, s.mean.clone(), s.var.clone()))
+}
+
+/// The saved state, or an error if a panic poisoned its lock.
+fn lock(saved: &Mutex<Saved>) -> CResult<std::sync::MutexGuard<'_, Saved>> {
+    saved
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("dense + batch norm: state poisoned".into()))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::deep::ops::BatchNormTrain;
+    use crate::deep::ops::{BatchNormTrain, MaxOverPoints};
+    use candle_core::backprop::GradStore;
     use candle_core::{Device, Var};
 
-    /// The fused op equals a matmul followed by the batch-norm op, forward, in its
-    /// statistics and in all three gradients.
-    #[test]
-    fn matches_matmul_then_batch_norm() -> CResult<()> {
-        let dev = Device::Cpu;
-        let mut r = flow_core::seed::rng(9);
-        let mut rand = |n: usize| -> Vec<f32> {
+    fn uniform(seed: u64) -> impl FnMut(usize) -> Vec<f32> {
+        let mut r = flow_core::seed::rng(seed);
+        move |n| {
             (0..n)
                 .map(|_| rand::Rng::random_range(&mut r, -1.0..1.0))
                 .collect()
-        };
+        }
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> CResult<f32> {
+        (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+    }
+
+    /// Both stores hold gradients of every one of `vars`, within `tol` of each other.
+    fn same_gradients(got: &GradStore, want: &GradStore, vars: &[&Var], tol: f32) -> CResult<()> {
+        for v in vars {
+            let (Some(a), Some(e)) = (got.get(v.as_tensor()), want.get(v.as_tensor())) else {
+                panic!("missing gradient");
+            };
+            let d = max_diff(a, e)?;
+            assert!(d < tol, "gradients differ by {d}");
+        }
+        Ok(())
+    }
+
+    /// The fused op equals a matmul followed by the batch-norm op, forward, in its
+    /// statistics and in all the gradients.
+    #[test]
+    fn matches_matmul_then_batch_norm() -> CResult<()> {
+        let dev = Device::Cpu;
+        let mut rand = uniform(9);
         let (m, k, c) = (700, 6, 5);
         let x = Var::from_vec(rand(m * k), (m, k), &dev)?;
         let w = Var::from_vec(rand(k * c), (k, c), &dev)?;
         let g = Var::from_vec(vec![0.5f32, 1.0, 1.5, -1.0, 2.0], c, &dev)?;
         let b = Var::from_vec(vec![0.1f32, -0.2, 0.0, 0.3, 0.05], c, &dev)?;
         let weights = Tensor::from_vec(rand(m * c), (m, c), &dev)?;
-        let close = |a: &Tensor, b: &Tensor| -> CResult<f32> {
-            (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
-        };
         for relu in [true, false] {
             let eps = 1e-3;
             let pre = x.matmul(w.as_tensor())?;
@@ -433,32 +427,21 @@ mod tests {
             };
             let reference = pre.apply_op3(g.as_tensor(), b.as_tensor(), op)?;
             let gr = (reference.clone() * &weights)?.sum_all()?.backward()?;
-            let (y, fmean, fvar) = dense_bn_train(&x, &w, &g, &b, eps, relu)?;
+            let (y, fmean, fvar) = dense_bn_train(&x, &w, (&g, &b), eps, relu, None)?;
             let gf = (y.clone() * &weights)?.sum_all()?.backward()?;
-            assert!(close(&y, &reference)? < 1e-5);
+            assert!(max_diff(&y, &reference)? < 1e-5);
             assert_eq!((fmean, fvar), (mean, var));
-            for t in [x.as_tensor(), w.as_tensor(), g.as_tensor(), b.as_tensor()] {
-                let (Some(a), Some(e)) = (gf.get(t), gr.get(t)) else {
-                    panic!("missing gradient");
-                };
-                assert!(close(a, e)? < 1e-4, "relu {relu}: {}", close(a, e)?);
-            }
+            same_gradients(&gf, &gr, &[&x, &w, &g, &b], 1e-4)?;
         }
         Ok(())
     }
 
     /// Pooled, it equals the unpooled op followed by `MaxOverPoints`, forward and in all
-    /// three gradients, ties (the ReLU's zeros) included.
+    /// the gradients, ties (the ReLU's zeros) included.
     #[test]
     fn pooled_matches_max_over_points() -> CResult<()> {
-        use crate::deep::ops::MaxOverPoints;
         let dev = Device::Cpu;
-        let mut r = flow_core::seed::rng(11);
-        let mut rand = |n: usize| -> Vec<f32> {
-            (0..n)
-                .map(|_| rand::Rng::random_range(&mut r, -1.0..1.0))
-                .collect()
-        };
+        let mut rand = uniform(11);
         let (b, n, k, c) = (3, 200, 4, 6);
         let x = Var::from_vec(rand(b * n * k), (b * n, k), &dev)?;
         let w = Var::from_vec(rand(k * c), (k, c), &dev)?;
@@ -466,22 +449,13 @@ mod tests {
         let g = Var::from_vec(vec![0.5f32, 1.0, -1.5, 1.0, 2.0, 0.1], c, &dev)?;
         let be = Var::from_vec(vec![0.1f32, -0.2, 0.0, 0.3, -9.0, 0.05], c, &dev)?;
         let weights = Tensor::from_vec(rand(b * c), (b, c), &dev)?;
-        let close = |a: &Tensor, b: &Tensor| -> CResult<f32> {
-            (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
-        };
-        let (y, ..) = dense_bn_train(&x, &w, &g, &be, 1e-3, true)?;
+        let (y, ..) = dense_bn_train(&x, &w, (&g, &be), 1e-3, true, None)?;
         let reference = y.reshape((b, n, c))?.apply_op1(MaxOverPoints)?;
         let gr = (reference.clone() * &weights)?.sum_all()?.backward()?;
-        let (pooled, ..) = dense_bn_max_train(&x, &w, &g, &be, 1e-3, b)?;
+        let (pooled, ..) = dense_bn_train(&x, &w, (&g, &be), 1e-3, true, Some(b))?;
         let gf = (pooled.clone() * &weights)?.sum_all()?.backward()?;
-        assert_eq!(close(&pooled, &reference)?, 0.0);
-        for t in [x.as_tensor(), w.as_tensor(), g.as_tensor(), be.as_tensor()] {
-            let (Some(a), Some(e)) = (gf.get(t), gr.get(t)) else {
-                panic!("missing gradient");
-            };
-            assert!(close(a, e)? < 1e-4, "{}", close(a, e)?);
-        }
-        Ok(())
+        assert_eq!(max_diff(&pooled, &reference)?, 0.0);
+        same_gradients(&gf, &gr, &[&x, &w, &g, &be], 1e-4)
     }
 
     /// Shapes that do not fit are errors, not panics.
@@ -491,7 +465,9 @@ mod tests {
         let x = Tensor::zeros((4, 3), candle_core::DType::F32, &dev)?;
         let w = Tensor::zeros((2, 5), candle_core::DType::F32, &dev)?;
         let g = Tensor::ones(5, candle_core::DType::F32, &dev)?;
-        assert!(dense_bn_train(&x, &w, &g, &g, 1e-3, true).is_err());
+        assert!(dense_bn_train(&x, &w, (&g, &g), 1e-3, true, None).is_err());
+        let w = Tensor::zeros((3, 5), candle_core::DType::F32, &dev)?;
+        assert!(dense_bn_train(&x, &w, (&g, &g), 1e-3, true, Some(3)).is_err());
         Ok(())
     }
 }

@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use candle_core::{DType, Device, Tensor, Var};
 use rand::Rng;
 
-use super::dense_bn::{AffineMax, dense_bn_max_train, dense_bn_train};
+use super::dense_bn::{AffineMax, dense_bn_train};
 use super::ops::{AffineRows, BatchNormTrain, MaxOverPoints, column_stats, with_data};
 
 type CResult<T> = candle_core::Result<T>;
@@ -289,40 +289,34 @@ impl Block {
     /// `relu(bn(x · W))`; in training as one fused op ([`dense_bn_train`]).
     pub fn forward(&self, x: &Tensor, pass: Pass) -> CResult<Tensor> {
         match pass {
-            Pass::Train { momentum } if self.dense.b.is_none() => {
-                let bn = &self.bn;
-                let (y, mean, var) = dense_bn_train(
-                    x,
-                    self.dense.w.as_tensor(),
-                    bn.gamma.as_tensor(),
-                    bn.beta.as_tensor(),
-                    bn.eps,
-                    true,
-                )?;
-                bn.update_running(&mean, &var, momentum)?;
-                Ok(y)
-            }
+            Pass::Train { momentum } if self.dense.b.is_none() => self.fused(x, momentum, None),
             _ => self.bn.forward(&self.dense.forward(x)?, pass, true),
         }
     }
 
+    /// Training through the fused op (pooled over `pool` clouds when set), running
+    /// statistics updated.
+    fn fused(&self, x: &Tensor, momentum: f64, pool: Option<usize>) -> CResult<Tensor> {
+        let bn = &self.bn;
+        let (y, mean, var) = dense_bn_train(
+            x,
+            self.dense.w.as_tensor(),
+            (bn.gamma.as_tensor(), bn.beta.as_tensor()),
+            bn.eps,
+            true,
+            pool,
+        )?;
+        bn.update_running(&mean, &var, momentum)?;
+        Ok(y)
+    }
+
     /// `relu(bn(x · W))` max-pooled over the points of each of `clouds` clouds (rows
-    /// `b·N .. (b+1)·N` of x are cloud b): `(B, C)`. In training one fused op
-    /// ([`dense_bn_max_train`]) that never forms the `(B·N, C)` activation.
+    /// `b·N .. (b+1)·N` of x are cloud b): `(B, C)`. In training one fused op that never
+    /// forms the `(B·N, C)` activation.
     pub fn forward_max(&self, x: &Tensor, clouds: usize, pass: Pass) -> CResult<Tensor> {
         match pass {
             Pass::Train { momentum } if self.dense.b.is_none() => {
-                let bn = &self.bn;
-                let (y, mean, var) = dense_bn_max_train(
-                    x,
-                    self.dense.w.as_tensor(),
-                    bn.gamma.as_tensor(),
-                    bn.beta.as_tensor(),
-                    bn.eps,
-                    clouds,
-                )?;
-                bn.update_running(&mean, &var, momentum)?;
-                Ok(y)
+                self.fused(x, momentum, Some(clouds))
             }
             Pass::Eval => {
                 // No gradient: the max of the affine map straight from x · W.
