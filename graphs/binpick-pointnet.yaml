@@ -1,5 +1,5 @@
 # Bin picking with PointNet instead of descriptors + forest: the same segmentation as
-# graphs/binpick.yaml (finite → crop → RANSAC floor → DBSCAN 8 mm / 40), then each part's
+# graphs/binpick.yaml (finite → crop → RANSAC floor → region growing), then each part's
 # points go straight to PointNet with the bin-picking study's input recipe: 400 points per
 # part, centred and scaled to the unit sphere, rotated about the camera's view axis (z)
 # while training. Boxes, scores and results as in binpick.yaml.
@@ -16,7 +16,7 @@ nodes:
   - {id: finite,   plugin: filter.finite}
   - {id: crop,     plugin: filter.passthrough, params: {x: [-0.14, 0.14], y: [-0.092, 0.092]}}
   - {id: floor,    plugin: segment.ransac_plane, params: {threshold_m: 0.004, axis: [0, 0, 1], max_angle_deg: 10}}
-  - {id: objects,  plugin: cluster.dbscan, in: floor.rest, params: {eps_m: 0.008, min_points: 40}}
+  - {id: objects,  plugin: cluster.region_growing, in: floor.rest, params: {radius_m: 0.008, smoothness_deg: 15, curvature_threshold: 1.0, normals_k: 20, min_size: 60}}
   - {id: classify, plugin: classify.pointnet, params: {points: 400, up: z, width: 0.5, epochs: 40}}
   - {id: boxes,    plugin: describe.obb}
   - {id: recognition,  plugin: evaluate.recognition}

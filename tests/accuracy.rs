@@ -29,23 +29,23 @@ struct Floor {
 const FLOORS: [Floor; 3] = [
     Floor {
         condition: "separated",
-        classification: 0.94,
-        overall: 0.70,
-        clustering: 0.70,
+        classification: 0.92,
+        overall: 0.81,
+        clustering: 0.83,
         target: 0.99,
     },
     Floor {
         condition: "piled",
-        classification: 0.71,
-        overall: 0.50,
-        clustering: 0.58,
+        classification: 0.73,
+        overall: 0.58,
+        clustering: 0.75,
         target: 0.99,
     },
     Floor {
         condition: "arbitrary",
         classification: 0.70,
-        overall: 0.54,
-        clustering: 0.71,
+        overall: 0.59,
+        clustering: 0.80,
         target: 0.95,
     },
 ];

@@ -1,5 +1,7 @@
 //! Voxel grid, RANSAC plane, DBSCAN and Euclidean clustering on the shared bin scene, as
-//! peer-bench times PCL and Open3D (its README lists the matching peer commands).
+//! peer-bench times PCL and Open3D (its README lists the matching peer commands); region
+//! growing on the 2,000-point reference clusters with their PCL normals, at PCL's defaults,
+//! as `REPS=50 tools/pcl-region-growing/pcl_region_growing` times PCL's `RegionGrowing`.
 //!
 //! The 1 M-point cloud is peer-bench's `bin_scene_1m.pcd` (`FLOW_BENCH_1M`, default
 //! `/tmp/peer-bench/data/bin_scene_1m.pcd`); without it, `bin_scene.pcd` is replicated 25×
@@ -12,7 +14,7 @@ use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use flow_core::cloud::PointCloud;
-use flow_plugins::cluster::{Border, auto_eps, dbscan, euclidean_clusters};
+use flow_plugins::cluster::{Border, Growth, auto_eps, dbscan, euclidean_clusters, region_growing};
 use flow_plugins::filter::{GroundConfig, GroundMethod, ground_split, voxel_grid};
 use flow_plugins::geom::SpatialIndex;
 use flow_plugins::segment::{RansacConfig, ransac_plane};
@@ -84,6 +86,32 @@ fn bench(c: &mut Criterion) {
             auto_eps(&index, &nofloor.points, 40)
         })
     });
+    let pcl_defaults = Growth {
+        neighbours: 30,
+        smoothness_rad: 30f64.to_radians(),
+        curvature_threshold: 0.05,
+        residual_m: None,
+        radius_m: None,
+    };
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("1-thread pool");
+    for name in ["pipe_a", "car"] {
+        let Some(c) = load(&Path::new(SHARED).join(format!("cluster_{name}_normals.pcd"))) else {
+            continue;
+        };
+        let (Some(normals), Some(curvature)) = (&c.normals, &c.curvature) else {
+            panic!("cluster_{name}_normals.pcd has normals and curvature");
+        };
+        let grow = || region_growing(black_box(&c.points), normals, curvature, pcl_defaults);
+        g.bench_function(format!("region_growing_pcl_defaults_{name}_1thread"), |b| {
+            b.iter(|| one.install(grow))
+        });
+        g.bench_function(format!("region_growing_pcl_defaults_{name}"), |b| {
+            b.iter(grow)
+        });
+    }
     if let (Some(lidar), Some(noground)) = (
         load(&Path::new(SHARED).join("lidar_frame.pcd")),
         load(&Path::new(SHARED).join("lidar_frame_noground.pcd")),

@@ -1,14 +1,17 @@
-//! Clustering: DBSCAN (Open3D semantics) and Euclidean cluster extraction (PCL semantics).
-//! Both take a cloud and output `objects`; each frame notes `clusters`, `unclustered`,
+//! Clustering: DBSCAN (Open3D semantics), Euclidean cluster extraction and region growing
+//! (PCL semantics).
+//! Each takes a cloud and outputs `objects`; each frame notes `clusters`, `unclustered`,
 //! `largest` and `smallest` (cluster sizes) in the run summary's frame metrics.
 
 mod dbscan;
 mod euclidean;
+mod region_growing;
 
 pub use dbscan::{AutoWord, Border, Dbscan, DbscanParams, Eps, auto_eps, dbscan, dbscan_indexed};
 pub use euclidean::{
     Euclidean, EuclideanParams, Oversize, euclidean_clusters, euclidean_clusters_with,
 };
+pub use region_growing::{Growth, RegionGrowing, RegionGrowingParams, region_growing};
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -21,6 +24,7 @@ use crate::geom::{self, SpatialIndex};
 pub fn register(r: &mut Registry) {
     r.add(Dbscan);
     r.add(Euclidean);
+    r.add(RegionGrowing);
 }
 
 /// Points sampled for the spacing check.
