@@ -5,7 +5,8 @@
 # cluster; `evaluate.segmentation`). Both clusterers run side by side on the same floor-free
 # cloud of every frame; the Euclidean clustering takes eps as its tolerance and
 # min_points as its smallest cluster. Region growing (PCL's RegionGrowing, smoothness 15°,
-# neighbours within eps, normals from 20 neighbours), the clusterer of graphs/binpick.yaml,
+# neighbours within eps, normals from 20 neighbours, rough parts apart from the regions kept
+# too), the clusterer of graphs/binpick.yaml,
 # runs beside them with the same eps and smallest region. No training: it runs in seconds.
 # The study's published figures are not in this repository (shared/ holds no copy of the
 # paper), so the table shows ours only; put theirs next to it when you have them.
@@ -20,7 +21,7 @@ nodes:
   - {id: floor,     plugin: segment.ransac_plane, params: {threshold_m: 0.004, axis: [0, 0, 1], max_angle_deg: 10}}
   - {id: dbscan,    plugin: cluster.dbscan, in: floor.rest, params: {eps_m: 0.008, min_points: 40}}
   - {id: euclidean, plugin: cluster.euclidean, in: floor.rest, params: {tolerance_m: 0.008, min_size: 40}}
-  - {id: growing,   plugin: cluster.region_growing, in: floor.rest, params: {radius_m: 0.008, min_size: 40, smoothness_deg: 15, curvature_threshold: 1.0, normals_k: 20}}
+  - {id: growing,   plugin: cluster.region_growing, in: floor.rest, params: {radius_m: 0.008, min_size: 40, smoothness_deg: 15, curvature_threshold: 1.0, normals_k: 20, small_regions: isolated}}
   - {id: seg_dbscan,    plugin: evaluate.segmentation, in: dbscan}
   - {id: seg_euclidean, plugin: evaluate.segmentation, in: euclidean}
   - {id: seg_growing,   plugin: evaluate.segmentation, in: growing}

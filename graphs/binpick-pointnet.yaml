@@ -16,7 +16,7 @@ nodes:
   - {id: finite,   plugin: filter.finite}
   - {id: crop,     plugin: filter.passthrough, params: {x: [-0.14, 0.14], y: [-0.092, 0.092]}}
   - {id: floor,    plugin: segment.ransac_plane, params: {threshold_m: 0.004, axis: [0, 0, 1], max_angle_deg: 10}}
-  - {id: objects,  plugin: cluster.region_growing, in: floor.rest, params: {radius_m: 0.008, smoothness_deg: 15, curvature_threshold: 1.0, normals_k: 20, min_size: 60}}
+  - {id: objects,  plugin: cluster.region_growing, in: floor.rest, params: {radius_m: 0.008, smoothness_deg: 15, curvature_threshold: 1.0, normals_k: 20, min_size: 60, small_regions: isolated}}
   - {id: classify, plugin: classify.pointnet, params: {points: 400, up: z, width: 0.5, epochs: 40}}
   - {id: boxes,    plugin: describe.obb}
   - {id: recognition,  plugin: evaluate.recognition}

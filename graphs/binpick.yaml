@@ -4,7 +4,8 @@
 #   flow run graphs/binpick.yaml --input ../shared/data/sample/binpick --truth ../shared/data/sample/binpick_gt
 # Stages: invalid returns dropped, crop to the bin's inside, the floor removed by an
 # axis-constrained RANSAC plane, the parts split by region growing (PCL's RegionGrowing:
-# neighbours within 8 mm whose normals turn by less than 15°, regions of 60 points or more;
+# neighbours within 8 mm whose normals turn by less than 15°, regions of 60 points or more,
+# and the rough parts that grow only small regions — threads — kept when apart from the rest;
 # on the simulator it recovers more parts than DBSCAN at the study's 8 mm / 40, which finds
 # too few 8 mm neighbours on this camera's sparser parts and joins touching ones — see
 # docs/performance.md, "Classifiers"), normals oriented to the camera, VFH and ESF per part, a
@@ -22,7 +23,7 @@ nodes:
   - {id: finite,   plugin: filter.finite}
   - {id: crop,     plugin: filter.passthrough, params: {x: [-0.14, 0.14], y: [-0.092, 0.092]}}
   - {id: floor,    plugin: segment.ransac_plane, params: {threshold_m: 0.004, axis: [0, 0, 1], max_angle_deg: 10}}
-  - {id: objects,  plugin: cluster.region_growing, in: floor.rest, params: {radius_m: 0.008, smoothness_deg: 15, curvature_threshold: 1.0, normals_k: 20, min_size: 60}}
+  - {id: objects,  plugin: cluster.region_growing, in: floor.rest, params: {radius_m: 0.008, smoothness_deg: 15, curvature_threshold: 1.0, normals_k: 20, min_size: 60, small_regions: isolated}}
   - {id: normals,  plugin: describe.normals, params: {k: 20, orient: viewpoint}}
   - {id: vfh,      plugin: describe.vfh}
   - {id: esf,      plugin: describe.esf}

@@ -14,7 +14,7 @@ nodes:
   - {id: finite,   plugin: filter.finite}
   - {id: crop,     plugin: filter.passthrough, params: {x: [-0.14, 0.14], y: [-0.092, 0.092]}}
   - {id: floor,    plugin: segment.ransac_plane, params: {threshold_m: 0.004, axis: [0, 0, 1], max_angle_deg: 10}}
-  - {id: objects,  plugin: cluster.region_growing, in: floor.rest, params: {radius_m: 0.008, smoothness_deg: 15, curvature_threshold: 1.0, normals_k: 20, min_size: 60}}
+  - {id: objects,  plugin: cluster.region_growing, in: floor.rest, params: {radius_m: 0.008, smoothness_deg: 15, curvature_threshold: 1.0, normals_k: 20, min_size: 60, small_regions: isolated}}
   - {id: normals,  plugin: describe.normals, params: {k: 20, orient: viewpoint}}
   - {id: vfh,      plugin: describe.vfh}
   - {id: esf,      plugin: describe.esf}

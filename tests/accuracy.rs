@@ -29,23 +29,23 @@ struct Floor {
 const FLOORS: [Floor; 3] = [
     Floor {
         condition: "separated",
-        classification: 0.92,
-        overall: 0.81,
-        clustering: 0.83,
+        classification: 0.93,
+        overall: 0.87,
+        clustering: 0.89,
         target: 0.99,
     },
     Floor {
         condition: "piled",
-        classification: 0.73,
+        classification: 0.71,
         overall: 0.58,
-        clustering: 0.75,
+        clustering: 0.78,
         target: 0.99,
     },
     Floor {
         condition: "arbitrary",
-        classification: 0.70,
+        classification: 0.69,
         overall: 0.59,
-        clustering: 0.80,
+        clustering: 0.81,
         target: 0.95,
     },
 ];

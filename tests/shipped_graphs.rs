@@ -388,8 +388,8 @@ fn binpick_clustering_sweeps_table_3_with_region_growing_ahead_on_piled_parts() 
         acc(&points[0], "seg_euclidean", "piled"),
     );
     assert!(db > ec && db > 0.4, "piled: DBSCAN {db}, Euclidean {ec}");
-    // Region growing splits piled parts where their surfaces meet: 0.82 on these 9 scenes
-    // (0.82 against DBSCAN's 0.64 on 30).
+    // Region growing splits piled parts where their surfaces meet: 0.82 against DBSCAN's
+    // 0.56 on these 9 scenes (0.81 against 0.64 on 30).
     let rg = acc(&points[0], "seg_growing", "piled");
     assert!(rg > db + 0.1, "piled: region growing {rg}, DBSCAN {db}");
     assert!(acc(&points[0], "seg_euclidean", "separated") > 0.6);

@@ -56,6 +56,13 @@ pub struct RegionGrowingParams {
     #[serde(default)]
     #[schemars(extend("unit" = "m"), range(min = 0.0))]
     pub radius_m: Option<f64>,
+    /// Regions below `min_size`: `drop` (default, PCL), or `isolated`: their points are
+    /// clustered by distance within `radius_m`, and the clusters that come within
+    /// `radius_m` of no kept region and hold `min_size` points are kept too — objects too
+    /// rough to grow a large region (threads at ToF noise) instead of being lost, while
+    /// the strips along creases between kept regions stay out. Needs `radius_m`.
+    #[serde(default)]
+    pub small_regions: SmallRegions,
     /// Smallest region kept (default 1).
     #[serde(default = "one")]
     #[schemars(range(min = 1))]
@@ -70,6 +77,17 @@ pub struct RegionGrowingParams {
     #[serde(default = "thirty")]
     #[schemars(range(min = 3))]
     pub normals_k: usize,
+}
+
+/// What becomes of the regions below `min_size` (see [`RegionGrowingParams`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum SmallRegions {
+    /// Dropped, as PCL does.
+    #[default]
+    Drop,
+    /// Pooled and clustered; clusters apart from every kept region are kept.
+    Isolated,
 }
 
 fn thirty() -> usize {
@@ -88,6 +106,12 @@ fn one() -> usize {
 impl Params for RegionGrowingParams {
     fn validate(&self) -> Vec<ParamIssue> {
         let mut v = Vec::new();
+        if self.small_regions == SmallRegions::Isolated && self.radius_m.is_none() {
+            v.push(ParamIssue::new(
+                "small_regions",
+                "`isolated` clusters the small regions within radius_m: set radius_m",
+            ));
+        }
         if let Some(max) = self.max_size
             && max < self.min_size
         {
@@ -192,6 +216,32 @@ pub fn region_growing(
     regions
 }
 
+/// The points of the `small` regions, clustered within `radius` (Euclidean clustering):
+/// the clusters of `min_size` points or more with no point within `radius` of a `kept`
+/// region's (indices ascending; clusters largest first, as `euclidean_clusters` gives).
+fn isolated(
+    points: &[[f32; 3]],
+    kept: &[Vec<usize>],
+    small: Vec<Vec<usize>>,
+    radius: f64,
+    min_size: usize,
+) -> Vec<Vec<usize>> {
+    let mut pool: Vec<usize> = small.into_iter().flatten().collect();
+    pool.sort_unstable();
+    let mut kept_points: Vec<usize> = kept.iter().flatten().copied().collect();
+    kept_points.sort_unstable();
+    let kept_index = SpatialIndex::for_radius_subset(points, &kept_points, radius);
+    let sub: Vec<[f32; 3]> = pool.iter().map(|&i| points[i]).collect();
+    super::euclidean_clusters(&sub, radius, min_size, usize::MAX)
+        .into_iter()
+        .map(|c| c.into_iter().map(|j| pool[j]).collect::<Vec<usize>>())
+        .filter(|c| {
+            !c.iter()
+                .any(|&i| kept_index.has_within(&points[i], radius, 1))
+        })
+        .collect()
+}
+
 /// The `cluster.region_growing` plugin.
 pub struct RegionGrowing;
 
@@ -244,11 +294,15 @@ impl Node for RegionGrowingNode {
             radius_m: p.radius_m,
         };
         let max = p.max_size.unwrap_or(usize::MAX);
-        let regions: Vec<Vec<usize>> = region_growing(pts, normals, curvature, growth)
+        let (mut kept, small): (Vec<_>, Vec<_>) = region_growing(pts, normals, curvature, growth)
             .into_iter()
-            .filter(|r| (p.min_size..=max).contains(&r.len()))
-            .collect();
-        Ok(super::outputs(cloud, regions))
+            .partition(|r| r.len() >= p.min_size);
+        kept.retain(|r| r.len() <= max);
+        if let (SmallRegions::Isolated, Some(radius)) = (p.small_regions, p.radius_m) {
+            let apart = isolated(pts, &kept, small, radius, p.min_size);
+            kept.extend(apart.into_iter().filter(|c| c.len() <= max));
+        }
+        Ok(super::outputs(cloud, kept))
     }
 }
 
@@ -324,6 +378,58 @@ mod tests {
         pts.push([5.0, 5.0, 5.0]);
         let r = regions(pts, json!({"neighbours": 8, "min_size": 2}));
         assert_eq!(r, vec![(0..400).collect::<Vec<_>>()]);
+    }
+
+    /// A rough blob (a jittered 3 mm lattice: PCA normals point anywhere, so it grows no
+    /// large region) far from the corner comes back whole with `small_regions: isolated`
+    /// and is lost with `drop`; a rough blob touching the corner stays out either way.
+    #[test]
+    fn isolated_keeps_rough_objects_apart_from_kept_regions() {
+        let (mut pts, _) = corner();
+        let faces = pts.len();
+        let mut state = 12345u64;
+        let mut jitter = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.002
+        };
+        for origin in [[0.2f32, 0.2, 0.2], [0.03, 0.03, 0.003]] {
+            for i in 0..125 {
+                let l = [i % 5, (i / 5) % 5, i / 25].map(|c| c as f32 * 0.003);
+                pts.push([0, 1, 2].map(|a| origin[a] + l[a] + jitter()));
+            }
+        }
+        let params = |rule: &str| {
+            json!({"smoothness_deg": 3.0, "curvature_threshold": 1.0, "min_size": 50,
+                   "radius_m": 0.005, "small_regions": rule})
+        };
+        let far: Vec<usize> = (faces..faces + 125).collect();
+        let dropped = regions(pts.clone(), params("drop"));
+        assert!(
+            dropped.iter().all(|r| r.iter().all(|&i| i < faces)),
+            "{dropped:?}"
+        );
+        let kept = regions(pts, params("isolated"));
+        let blob: Vec<&Vec<usize>> = kept
+            .iter()
+            .filter(|r| r.iter().any(|&i| i >= faces))
+            .collect();
+        assert_eq!(blob, vec![&far], "only the far blob, whole");
+        assert_eq!(kept.len(), dropped.len() + 1);
+    }
+
+    /// `isolated` without `radius_m` is a parameter error naming the field.
+    #[test]
+    fn isolated_needs_a_radius() {
+        let err = TestNode::build(
+            &RegionGrowing,
+            "objects",
+            json!({"small_regions": "isolated"}),
+        )
+        .err()
+        .expect("an error");
+        assert!(err.to_string().contains("small_regions"), "{err}");
     }
 
     /// An empty or all-NaN cloud has no regions (and no panic).
