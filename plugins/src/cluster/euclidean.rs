@@ -59,14 +59,7 @@ impl Params for EuclideanParams {
                 "must be a positive number of metres",
             ));
         }
-        if let Some(max) = self.max_size
-            && max < self.min_size
-        {
-            v.push(ParamIssue::new(
-                "max_size",
-                format!("max_size {max} is below min_size {}", self.min_size),
-            ));
-        }
+        v.extend(super::size_range_issue(self.min_size, self.max_size));
         if self.oversize == Oversize::Split && self.max_size.is_none() {
             v.push(ParamIssue::new(
                 "oversize",

@@ -94,6 +94,16 @@ fn outputs(cloud: &Arc<PointCloud>, clusters: Vec<Vec<usize>>) -> Outputs {
         .with("objects", to_objects(cloud, clusters))
 }
 
+/// The `max_size` issue of a clusterer whose largest cluster is below its smallest.
+fn size_range_issue(min_size: usize, max_size: Option<usize>) -> Option<ParamIssue> {
+    max_size.filter(|&max| max < min_size).map(|max| {
+        ParamIssue::new(
+            "max_size",
+            format!("max_size {max} is below min_size {min_size}"),
+        )
+    })
+}
+
 /// The ports every clusterer shares.
 fn ports() -> (Vec<PortSpec>, Vec<PortSpec>) {
     (

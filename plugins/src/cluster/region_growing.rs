@@ -112,14 +112,7 @@ impl Params for RegionGrowingParams {
                 "`isolated` clusters the small regions within radius_m: set radius_m",
             ));
         }
-        if let Some(max) = self.max_size
-            && max < self.min_size
-        {
-            v.push(ParamIssue::new(
-                "max_size",
-                format!("max_size {max} is below min_size {}", self.min_size),
-            ));
-        }
+        v.extend(super::size_range_issue(self.min_size, self.max_size));
         v
     }
 }
