@@ -7,10 +7,11 @@
 # reference frame), a descriptor database of training views (nearest neighbours by
 # chi-square over every region, trained the first time on other scenes), PCA boxes, then
 # the object nearest the image centre followed by PCL's KLD particle filter from its
-# first detection (object 0 moves: `motion: free`), and the scores. On these 20 frames:
+# first detection (object 0 moves: `motion: free`), each estimate refined by ICP and the
+# reference grown by the faces that turn into view, and the scores. On these 20 frames:
 # clustering accuracy 1.0, classification 0.625 (VFH in place of OUR-CVFH: 0.775 — swap
-# `cvfh` for `describe.vfh` and `features: [vfh]` to compare), tracked pose RMSE 1.3 mm
-# and 2–4° per axis.
+# `cvfh` for `describe.vfh` and `features: [vfh]` to compare), tracked pose RMSE
+# 0.2–0.9 mm and 1.7–3.9° per axis (PCL's filter alone: 1.2–1.3 mm, 2.1–4.1°).
 flow: 1
 name: tof
 seed: 7
@@ -27,7 +28,7 @@ nodes:
   - {id: cvfh,     plugin: describe.our_cvfh, params: {leaf_size_m: 0.004}}
   - {id: classify, plugin: classify.knn_database, params: {features: [our_cvfh], metric: chi_square, k: 3}}
   - {id: boxes,    plugin: describe.obb}
-  - {id: track,    plugin: track.particle_filter, in: objects, params: {select: central, reference_voxel_m: 0.004}}
+  - {id: track,    plugin: track.particle_filter, in: objects, params: {select: central, reference_voxel_m: 0.004, refine_iterations: 10, grow_reference: true}}
   - {id: recognition,  plugin: evaluate.recognition, in: boxes}
   - {id: segmentation, plugin: evaluate.segmentation, in: boxes}
   - {id: box_scores,   plugin: evaluate.boxes, in: boxes}

@@ -2,6 +2,7 @@
 //! `sim.tabletop` frame: the moving object's points (4 mm voxels) as the reference, the
 //! whole frame (4 mm voxels) as the input, the estimate 5 mm and 0.05 rad off.
 //! `epsilon` is lowered so that the KLD bound never stops the resampling before 1,000.
+//! Also the ICP refinement (`refine_iterations: 10`) of that estimate on its own.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
 
 use std::hint::black_box;
@@ -83,6 +84,12 @@ fn bench(c: &mut Criterion) {
             assert_eq!(f.particles.len(), 1000);
             black_box(s)
         })
+    });
+    // The ICP refinement (`refine_iterations: 10`) alone, from the offset estimate.
+    let (lo, hi) = filter.crop_box(p.maximum_distance_m);
+    let scene = Scene::new(&cloud, lo, hi, p.maximum_distance_m);
+    g.bench_function("icp_refine_10_iterations", |b| {
+        b.iter(|| black_box(filter.refine(filter.estimate, &scene, 10)))
     });
     g.finish();
 }

@@ -9,8 +9,10 @@ use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 mod cells;
 mod eigen33;
+mod rigid;
 pub use cells::Cells;
 pub use eigen33::smallest_eigen;
+pub use rigid::fit_rigid;
 
 /// Points per k-d tree leaf.
 const BUCKET: usize = 32;

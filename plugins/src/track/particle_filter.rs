@@ -53,11 +53,26 @@
 //!
 //! Not ported: the change detector and `resample_likelihood_thr` (unused in PCL too).
 //!
+//! **Our additions, off by default (PCL's tracker as it is).**
+//! - *ICP refinement* (`refine_iterations`): after the update, the estimate is refined by
+//!   point-to-point ICP of the reference against the cropped input (pairs within
+//!   `maximum_distance_m`, [`crate::geom::fit_rigid`] per iteration), and every particle
+//!   moves by the correction, so the next resampling starts from the refined pose. The
+//!   coherence only counts points within 1 cm, too flat to pin a rotation of a few
+//!   degrees; the least-squares fit is not.
+//! - *Growing reference* (`grow_reference`): the first view only shows one side; as the
+//!   object turns, the faces that come into view join the reference (points of the
+//!   detection that lies on the tracked pose, farther than half `maximum_distance_m`
+//!   from the reference, moved into its frame; at most [`GROWTH_LIMIT`] times the
+//!   first view). Without it a box turned by 45° shows mostly faces the reference lacks,
+//!   and the filter loses the rotation.
+//!
 //! **Output.** One object per target, in the input cloud's frame: the input points within
 //! `maximum_distance_m` of the reference at the output pose, track id = the target's index,
 //! the reference's box moved by that pose (`obb`), the reference's label, and the features
 //! `pose_x, pose_y, pose_z` (m), `pose_roll, pose_pitch, pose_yaw` (rad), `particles`,
-//! `fit` (share of reference points matched). The output pose is the estimate, low-pass
+//! `fit` (share of reference points matched; of the grown reference with
+//! `grow_reference`, whose far side is out of view). The output pose is the estimate, low-pass
 //! filtered by `smoothing` (`s = smoothing · s_old + (1 − smoothing) · estimate`, angle
 //! differences wrapped) when that is above 0; the filter itself runs on the raw estimate.
 //!
@@ -189,11 +204,39 @@ pub struct ParticleFilterParams {
     #[serde(default = "one_usize")]
     #[schemars(range(min = 1, max = 100))]
     pub iterations: usize,
+    /// ICP refinement of each frame's estimate, our addition (0, the default, is PCL's
+    /// tracker): up to this many point-to-point ICP iterations of the reference at the
+    /// estimate against the input, each reference point paired with its nearest input
+    /// point within `maximum_distance_m`; the estimate becomes the refined pose and every
+    /// particle moves by the correction.
+    #[serde(default)]
+    #[schemars(range(min = 0, max = 100))]
+    pub refine_iterations: usize,
+    /// Grow each reference from detections, our addition (off, the default, keeps the
+    /// first view as PCL does): after a frame's estimate, the detection that lies most
+    /// on the reference (its share of points within `maximum_distance_m` of the placed
+    /// reference at least `grow_min_overlap`) adds its points farther than half that
+    /// distance from every reference point, moved into the reference's frame, so faces
+    /// that turn into view join the model; at most 4 times the first view's points.
+    #[serde(default)]
+    pub grow_reference: bool,
+    /// With `grow_reference`, the share of a detection's points that must already lie on
+    /// the reference for it to add the rest, in (0, 1].
+    #[serde(default = "default_grow_overlap")]
+    pub grow_min_overlap: f64,
     /// Low-pass factor on the output trajectory, in [0, 1); 0 outputs the raw estimate.
     #[serde(default)]
     #[schemars(range(min = 0.0, max = 0.99))]
     pub smoothing: f64,
 }
+
+fn default_grow_overlap() -> f64 {
+    0.7
+}
+
+/// With `grow_reference`, a reference holds at most this many times its first view's
+/// points (the `grow_reference` doc says 4).
+pub const GROWTH_LIMIT: usize = 4;
 
 fn one() -> f64 {
     1.0
@@ -278,6 +321,9 @@ impl Params for ParticleFilterParams {
                 "reference_voxel_m",
                 "must be a positive number of metres",
             ));
+        }
+        if !(self.grow_min_overlap > 0.0 && self.grow_min_overlap <= 1.0) {
+            v.push(ParamIssue::new("grow_min_overlap", "must be in (0, 1]"));
         }
         if !(0.0..1.0).contains(&self.smoothing) {
             v.push(ParamIssue::new("smoothing", "must be in [0, 1)"));
@@ -569,6 +615,8 @@ pub struct Reference {
     pub obb: Obb,
     /// The reference object's label.
     pub label: Option<Label>,
+    /// Points of the first view (before any growth).
+    pub first_view: usize,
 }
 
 impl Reference {
@@ -654,6 +702,7 @@ impl Reference {
             }
         };
         Ok(Reference {
+            first_view: points.len(),
             points,
             normals: use_normal.then_some(normals),
             initial: State([c.x, c.y, c.z, 0.0, 0.0, 0.0]),
@@ -661,6 +710,94 @@ impl Reference {
             obb,
             label: None,
         })
+    }
+
+    /// Adds to the reference the points of the detection among `detections` that lies
+    /// most on it at pose `s` (see `grow_reference`); the number of points added.
+    pub fn grow(
+        &mut self,
+        s: &State,
+        detections: &Objects,
+        max_distance: f64,
+        min_overlap: f64,
+    ) -> usize {
+        let limit = self.first_view * GROWTH_LIMIT;
+        if self.points.len() >= limit {
+            return 0;
+        }
+        let (rot, t) = (s.rotation(), s.translation());
+        let placed: Vec<[f32; 3]> = self
+            .points
+            .iter()
+            .map(|p| {
+                let q = rot * Vector3::from(*p) + t;
+                [q.x as f32, q.y as f32, q.z as f32]
+            })
+            .collect();
+        let index = SpatialIndex::for_radius(&placed, max_distance);
+        let reach = self.radius + max_distance;
+        // (share on the reference, detection index)
+        let mut best: Option<(f64, usize)> = None;
+        for (i, o) in detections.items.iter().enumerate() {
+            if (Vector3::from(o.centroid) - t).norm() > reach {
+                continue;
+            }
+            let pts: Vec<[f64; 3]> = o
+                .cloud
+                .points
+                .iter()
+                .filter(|p| flow_core::cloud::is_finite(p))
+                .map(crate::geom::to_f64)
+                .collect();
+            if pts.is_empty() {
+                continue;
+            }
+            let on = pts
+                .iter()
+                .filter(|q| index.nearest_within(q, max_distance).is_some())
+                .count();
+            let share = on as f64 / pts.len() as f64;
+            if best.is_none_or(|(b, _)| share > b) {
+                best = Some((share, i));
+            }
+        }
+        let Some((share, i)) = best else {
+            return 0;
+        };
+        if share < min_overlap {
+            return 0;
+        }
+        let o = &detections.items[i];
+        let inverse = rot.transpose();
+        let mut added = 0;
+        for (k, p) in o.cloud.points.iter().enumerate() {
+            if self.points.len() >= limit {
+                break;
+            }
+            if !flow_core::cloud::is_finite(p) {
+                continue;
+            }
+            let q = crate::geom::to_f64(p);
+            if index.nearest_within(&q, max_distance / 2.0).is_some() {
+                continue;
+            }
+            let local = inverse * (Vector3::from(q) - t);
+            self.radius = self.radius.max(local.norm());
+            self.points.push(local.into());
+            if let Some(normals) = self.normals.as_mut() {
+                let n = o
+                    .cloud
+                    .normals
+                    .as_ref()
+                    .and_then(|n| n.get(k))
+                    .map(|n| inverse * Vector3::from(crate::geom::to_f64(n)))
+                    .filter(|n| n.norm() > 1e-5 && n.iter().all(|x| x.is_finite()))
+                    .map_or([0.0; 3], |n| n.normalize().into());
+                normals.push(n);
+            }
+            added += 1;
+        }
+        added
     }
 
     /// The reference's box moved by `s`.
@@ -951,8 +1088,49 @@ impl Filter {
         self.estimate = mean;
     }
 
+    /// The pose `start` refined by up to `iterations` point-to-point ICP iterations of the
+    /// reference against `scene` (pairs within its maximum distance); it stops early once
+    /// a correction is below 1 µm and 1 µrad, or when too few pairs determine one. Angles
+    /// stay within π of `start`'s, so the state does not jump by a turn.
+    pub fn refine(&self, start: State, scene: &Scene, iterations: usize) -> State {
+        let mut s = start;
+        let mut pairs = Vec::with_capacity(self.reference.points.len());
+        for _ in 0..iterations {
+            let (rot, t) = (s.rotation(), s.translation());
+            pairs.clear();
+            for p in &self.reference.points {
+                let q = rot * Vector3::from(*p) + t;
+                let q = [q.x, q.y, q.z];
+                if let Some(nb) = scene.index.nearest_within(&q, scene.max_distance) {
+                    pairs.push((q, crate::geom::to_f64(&scene.cloud.points[nb.index])));
+                }
+            }
+            let Some((dr, dt)) = crate::geom::fit_rigid(&pairs) else {
+                break;
+            };
+            let r = Rotation3::from_matrix(&(dr * rot));
+            let t = dr * t + dt;
+            let (roll, pitch, yaw) = r.euler_angles();
+            let next = State([
+                t.x,
+                t.y,
+                t.z,
+                s.0[3] + wrap_angle(roll - s.0[3]),
+                s.0[4] + wrap_angle(pitch - s.0[4]),
+                s.0[5] + wrap_angle(yaw - s.0[5]),
+            ]);
+            let turn = Rotation3::from_matrix(&dr).angle();
+            s = next;
+            if turn < 1e-6 && dt.norm() < 1e-6 {
+                break;
+            }
+        }
+        s
+    }
+
     /// One frame: `iterations` rounds of resample (when weighted before), weight, update;
-    /// then the low-pass output.
+    /// the ICP refinement of the estimate with `refine_iterations`; then the low-pass
+    /// output.
     pub fn step(&mut self, scene: &Scene, p: &ParticleFilterParams, r: &mut impl Rng) -> State {
         let coherence = Coherence::of(p);
         for _ in 0..p.iterations.max(1) {
@@ -963,6 +1141,15 @@ impl Filter {
             if self.changed {
                 self.update();
             }
+        }
+        if p.refine_iterations > 0 && self.changed {
+            let refined = self.refine(self.estimate, scene, p.refine_iterations);
+            let shift = refined.sub(&self.estimate);
+            for q in &mut self.particles {
+                q.state = q.state.add(&shift);
+            }
+            self.motion = self.motion.add(&shift);
+            self.estimate = refined;
         }
         let out = match self.output {
             Some(prev) if p.smoothing > 0.0 => {
@@ -1091,6 +1278,16 @@ impl Tracker {
         for (i, f) in self.filters.iter_mut().enumerate() {
             let mut r = rng(frame_seed(seed, "resample", i));
             let s = f.step(&scene, &self.p, &mut r);
+            if self.p.grow_reference {
+                // The filter's own estimate, not the low-pass output.
+                let estimate = f.estimate;
+                f.reference.grow(
+                    &estimate,
+                    objects,
+                    self.p.maximum_distance_m,
+                    self.p.grow_min_overlap,
+                );
+            }
             let mut hits = Vec::new();
             let (_, matched) = coherence.score(&f.reference, &s, &scene, Some(&mut hits));
             hits.sort_unstable();
@@ -1271,6 +1468,22 @@ mod tests {
         v
     }
 
+    /// The bracket's three faces sampled at 1,200 random points (a lattice would give
+    /// ICP false minima one lattice step away).
+    fn sampled_bracket() -> Vec<[f32; 3]> {
+        let mut r = rng(5);
+        (0..1200)
+            .map(|i| {
+                let (a, b) = (r.random::<f32>(), r.random::<f32>());
+                match i % 3 {
+                    0 => [0.08 * a, 0.04 * b, 0.0],
+                    1 => [0.0, 0.04 * b, 0.08 * a],
+                    _ => [0.04 * a, 0.0, 0.04 * b + 0.01],
+                }
+            })
+            .collect()
+    }
+
     fn moved(points: &[[f32; 3]], s: &State) -> Vec<[f32; 3]> {
         let r = s.rotation();
         points
@@ -1284,13 +1497,17 @@ mod tests {
 
     /// A bracket 0.5 m in front of the camera, moving and turning a little each frame.
     fn sequence(frames: usize) -> (Vec<Value>, Vec<State>) {
-        let base = bracket();
+        sequence_of(&bracket(), frames)
+    }
+
+    /// `base` 0.5 m in front of the camera, moving and turning a little each frame.
+    fn sequence_of(base: &[[f32; 3]], frames: usize) -> (Vec<Value>, Vec<State>) {
         let mut values = Vec::new();
         let mut poses = Vec::new();
         for k in 0..frames {
             let t = k as f64;
             let s = State([0.003 * t, -0.002 * t, 0.5, 0.01 * t, 0.0, 0.02 * t]);
-            let cloud = Arc::new(PointCloud::from_points(moved(&base, &s)));
+            let cloud = Arc::new(PointCloud::from_points(moved(base, &s)));
             let mut o = Object::from_indices(&cloud, (0..cloud.len()).collect());
             o.label = None;
             values.push(Value::Objects(Arc::new(Objects {
@@ -1303,12 +1520,17 @@ mod tests {
     }
 
     fn run(threads: usize, frames: &[Value]) -> Vec<[f64; 6]> {
+        run_with(threads, frames, json!({}))
+    }
+
+    /// The tracked pose per frame with `params`, on `threads` threads.
+    fn run_with(threads: usize, frames: &[Value], params: serde_json::Value) -> Vec<[f64; 6]> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap();
         pool.install(|| {
-            let mut node = TestNode::build(&ParticleFilter, "pf", json!({})).unwrap();
+            let mut node = TestNode::build(&ParticleFilter, "pf", params).unwrap();
             frames
                 .iter()
                 .enumerate()
@@ -1325,32 +1547,136 @@ mod tests {
         })
     }
 
-    #[test]
-    fn tracks_a_moving_bracket_identically_on_one_and_two_threads() {
-        let (frames, truth) = sequence(12);
-        let one = run(1, &frames);
-        let two = run(2, &frames);
-        assert_eq!(one, two, "1 and 2 threads differ");
+    /// The largest position (m) and angle (rad) errors of `est` against the bracket's true
+    /// poses from frame `skip` on.
+    fn worst_errors(
+        base: &[[f32; 3]],
+        est: &[[f64; 6]],
+        truth: &[State],
+        skip: usize,
+    ) -> (f64, f64) {
         // The reference is centred on frame 0's centroid: compare the centroid's motion.
         let c0 = {
-            let pts = bracket();
+            let pts = base;
             let n = pts.len() as f64;
             pts.iter().fold(Vector3::zeros(), |s, p| {
                 s + Vector3::from(crate::geom::to_f64(p))
             }) / n
         };
         let t0 = &truth[0];
-        for (est, t) in one.iter().zip(&truth).skip(3) {
+        let (mut dist, mut turn) = (0.0f64, 0.0f64);
+        for (est, t) in est.iter().zip(truth).skip(skip) {
             // The true pose of the reference point (frame-0 centroid) at this frame.
             let rel = t.rotation() * t0.rotation().transpose();
-            let c_true =
-                rel * (t0.rotation() * c0 + t0.translation() - t0.translation()) + t.translation();
+            let c_true = rel * (t0.rotation() * c0) + t.translation();
             let c_est = Vector3::new(est[0], est[1], est[2]);
-            assert!((c_est - c_true).norm() < 0.006, "{est:?} vs {c_true}");
+            dist = dist.max((c_est - c_true).norm());
             let e = State(*est).rotation() * rel.transpose();
-            let angle = Rotation3::from_matrix_unchecked(e).angle();
-            assert!(angle < 0.1, "angle error {angle}");
+            turn = turn.max(Rotation3::from_matrix_unchecked(e).angle());
         }
+        (dist, turn)
+    }
+
+    #[test]
+    fn tracks_a_moving_bracket_identically_on_one_and_two_threads() {
+        let (frames, truth) = sequence(12);
+        let one = run(1, &frames);
+        let two = run(2, &frames);
+        assert_eq!(one, two, "1 and 2 threads differ");
+        let (dist, turn) = worst_errors(&bracket(), &one, &truth, 3);
+        assert!(dist < 0.006, "position error {dist}");
+        assert!(turn < 0.1, "angle error {turn}");
+    }
+
+    /// The ICP refinement and the growing reference follow the bracket far more tightly
+    /// than the filter alone, and stay independent of the thread count.
+    #[test]
+    fn icp_refinement_and_reference_growth_track_the_bracket_tightly() {
+        let base = sampled_bracket();
+        let (frames, truth) = sequence_of(&base, 12);
+        let params = json!({"refine_iterations": 10, "grow_reference": true});
+        let one = run_with(1, &frames, params.clone());
+        let two = run_with(2, &frames, params);
+        assert_eq!(one, two, "1 and 2 threads differ");
+        let (dist, turn) = worst_errors(&base, &one, &truth, 1);
+        let (plain_dist, plain_turn) = worst_errors(&base, &run(1, &frames), &truth, 1);
+        println!("refined {dist} m {turn} rad; filter alone {plain_dist} m {plain_turn} rad");
+        assert!(dist < 5e-4, "position error {dist}");
+        assert!(turn < 0.01, "angle error {turn}");
+    }
+
+    /// `Filter::refine` brings a pose a few millimetres and degrees off back onto the
+    /// points, exactly up to the solver's tolerance.
+    #[test]
+    fn icp_refinement_recovers_a_small_offset() {
+        let base = sampled_bracket();
+        let reference =
+            Reference::new(&PointCloud::from_points(base.clone()), None, None, false).unwrap();
+        let truth = State([0.004, -0.003, 0.002, 0.04, -0.03, 0.05]).add(&reference.initial);
+        let cloud = PointCloud::from_points(moved(
+            &reference
+                .points
+                .iter()
+                .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                .collect::<Vec<_>>(),
+            &truth,
+        ));
+        let scene = Scene::new(&cloud, [-1.0; 3], [1.0; 3], 0.01);
+        let p = params(json!({}));
+        let filter = Filter::new(reference.clone(), &p, &mut rng(1));
+        let got = filter.refine(reference.initial, &scene, 50);
+        for k in 0..6 {
+            assert!((got.0[k] - truth.0[k]).abs() < 1e-5, "{got:?} vs {truth:?}");
+        }
+        // No iterations: the start comes back.
+        assert_eq!(
+            filter.refine(reference.initial, &scene, 0),
+            reference.initial
+        );
+    }
+
+    /// A reference grows by the face that comes into view, in its own frame, and not from
+    /// a detection that lies mostly elsewhere.
+    #[test]
+    fn reference_growth_adds_new_faces_only_from_a_matching_detection() {
+        let full = bracket();
+        // The first view lacks the third face (`y = 0`).
+        let first: Vec<[f32; 3]> = full.iter().copied().filter(|p| p[1] != 0.0).collect();
+        let mut reference =
+            Reference::new(&PointCloud::from_points(first.clone()), None, None, false).unwrap();
+        let c = reference.initial;
+        let pose = State([0.1, 0.0, 0.5, 0.2, -0.1, 0.3]);
+        let at = |pts: &[[f32; 3]]| {
+            let centred: Vec<[f32; 3]> = pts
+                .iter()
+                .map(|p| std::array::from_fn(|k| p[k] - c.0[k] as f32))
+                .collect();
+            moved(&centred, &pose)
+        };
+        let objects = |pts: Vec<[f32; 3]>| {
+            let cloud = Arc::new(PointCloud::from_points(pts));
+            let o = Object::from_indices(&cloud, (0..cloud.len()).collect());
+            Objects {
+                cloud,
+                items: vec![o],
+            }
+        };
+        // A detection mostly off the reference (the bracket beside a larger blob).
+        let mut mixed = at(&full);
+        mixed.extend((0..2000).map(|i| {
+            let f = i as f32;
+            [0.1 + 0.03 * (f * 0.1).sin(), 0.03 * (f * 0.37).cos(), 0.53]
+        }));
+        assert_eq!(reference.grow(&pose, &objects(mixed), 0.01, 0.7), 0);
+        let added = reference.grow(&pose, &objects(at(&full)), 0.01, 0.7);
+        let third = full.len() - first.len();
+        // The third face's edge rows lie within 5 mm of the other faces: all but those.
+        assert!(added > third / 2 && added <= third, "{added} of {third}");
+        for p in &reference.points[first.len()..] {
+            let q = [p[0] + c.0[0], p[1] + c.0[1], p[2] + c.0[2]];
+            assert!(q[1].abs() < 1e-5, "{q:?} is not on the y = 0 face");
+        }
+        assert_eq!(reference.first_view, first.len());
     }
 
     /// `use_normal` with normals estimated by the node (`normals_k`) tracks the bracket.
