@@ -274,13 +274,16 @@ mod tests {
     /// is not scored against the target; the sweep reports them.
     const OBSERVABLE: [&str; 2] = ["box", "teddy"];
 
+    /// Scenes per class and motion of the target test.
+    const SCENES: usize = 8;
+
     /// Issue 9's particle-filter target on `sim.tabletop` motion sequences, for moving
-    /// objects whose rotation is observable ([`OBSERVABLE`]): 3 scenes of 60 frames at
-    /// 30 Hz per class and motion (6 per motion), on the 6-DoF `free` motion and on each
-    /// single-axis one. Asserts position RMSE below 1 cm per axis (the target), the
-    /// tracker on the moving object in every sequence, and each RMSE within the limits
-    /// of `tests/graphs/tabletop-tracking-limits.csv` (what the tracker reaches, plus a
-    /// margin; docs/performance.md). Slow in debug builds:
+    /// objects whose rotation is observable ([`OBSERVABLE`]): [`SCENES`] scenes of 60
+    /// frames at 30 Hz per class and motion, on the 6-DoF `free` motion and on each
+    /// single-axis one. Asserts the target (position RMSE below 1 cm per axis, roll and
+    /// yaw RMSE below 5°), the tracker on the moving object in every sequence, and each
+    /// RMSE within the limits of `tests/graphs/tabletop-tracking-limits.csv` (what the
+    /// tracker reaches, plus a margin; docs/performance.md). Slow in debug builds:
     /// `cargo test --release -p flow-plugins --lib tabletop_pose -- --ignored --nocapture`.
     #[test]
     #[ignore = "release-mode test on simulated table-top sequences"]
@@ -305,7 +308,13 @@ mod tests {
         let mut failures = Vec::new();
         for motion in MOTIONS {
             for class in OBSERVABLE {
-                let r = scored_row(motion, class, Some(class), 3, "", &mut failures);
+                let r = scored_row(motion, class, Some(class), SCENES, "", &mut failures);
+                // The issue's target on the angles the study tracked.
+                for (k, axis) in [(3, "roll"), (5, "yaw")] {
+                    if r[k].is_nan() || r[k] >= 5.0 {
+                        failures.push(format!("{motion}/{class}: {axis} RMSE {:.2}° ≥ 5°", r[k]));
+                    }
+                }
                 let Some(lim) = limits.get(&(motion.to_string(), class.to_string())) else {
                     failures.push(format!("{motion}/{class}: no limits"));
                     continue;

@@ -221,7 +221,10 @@ pub struct ParticleFilterParams {
     #[serde(default)]
     pub grow_reference: bool,
     /// With `grow_reference`, the share of a detection's points that must already lie on
-    /// the reference for it to add the rest, in (0, 1].
+    /// the reference for it to add the rest, in (0, 1]. Low enough (0.3) that a first view
+    /// which clustering cut off its object (a teddy's head, apart from its body by a
+    /// depth step) grows into the whole once the two pieces are one detection; a
+    /// detection mostly made of something else stays out.
     #[serde(default = "default_grow_overlap")]
     pub grow_min_overlap: f64,
     /// Low-pass factor on the output trajectory, in [0, 1); 0 outputs the raw estimate.
@@ -231,7 +234,7 @@ pub struct ParticleFilterParams {
 }
 
 fn default_grow_overlap() -> f64 {
-    0.7
+    0.3
 }
 
 /// With `grow_reference`, a reference holds at most this many times its first view's
@@ -1661,14 +1664,20 @@ mod tests {
                 items: vec![o],
             }
         };
-        // A detection mostly off the reference (the bracket beside a larger blob).
+        // A detection mostly off the reference: the bracket beside a larger block, at
+        // least 1.3 cm behind every bracket point (in the reference's frame).
         let mut mixed = at(&full);
-        mixed.extend((0..2000).map(|i| {
-            let f = i as f32;
-            [0.1 + 0.03 * (f * 0.1).sin(), 0.03 * (f * 0.37).cos(), 0.53]
-        }));
-        assert_eq!(reference.grow(&pose, &objects(mixed), 0.01, 0.7), 0);
-        let added = reference.grow(&pose, &objects(at(&full)), 0.01, 0.7);
+        let mut r = rng(9);
+        let block: Vec<[f32; 3]> = (0..2000)
+            .map(|_| {
+                let u: [f32; 3] = std::array::from_fn(|_| r.random::<f32>());
+                [0.04 * u[0] - 0.02, 0.04 * u[1] - 0.02, -0.04 - 0.02 * u[2]]
+            })
+            .collect();
+        mixed.extend(moved(&block, &pose));
+        let overlap = default_grow_overlap();
+        assert_eq!(reference.grow(&pose, &objects(mixed), 0.01, overlap), 0);
+        let added = reference.grow(&pose, &objects(at(&full)), 0.01, overlap);
         let third = full.len() - first.len();
         // The third face's edge rows lie within 5 mm of the other faces: all but those.
         assert!(added > third / 2 && added <= third, "{added} of {third}");
