@@ -71,8 +71,8 @@
 //! `maximum_distance_m` of the reference at the output pose, track id = the target's index,
 //! the reference's box moved by that pose (`obb`), the reference's label, and the features
 //! `pose_x, pose_y, pose_z` (m), `pose_roll, pose_pitch, pose_yaw` (rad), `particles`,
-//! `fit` (share of reference points matched; of the grown reference with
-//! `grow_reference`, whose far side is out of view). The output pose is the estimate, low-pass
+//! `fit` (share of reference points matched; with `grow_reference`, of the grown
+//! reference, whose far side is out of view). The output pose is the estimate, low-pass
 //! filtered by `smoothing` (`s = smoothing · s_old + (1 − smoothing) · estimate`, angle
 //! differences wrapped) when that is above 0; the filter itself runs on the raw estimate.
 //!
@@ -222,9 +222,9 @@ pub struct ParticleFilterParams {
     pub grow_reference: bool,
     /// With `grow_reference`, the share of a detection's points that must already lie on
     /// the reference for it to add the rest, in (0, 1]. Low enough (0.3) that a first view
-    /// which clustering cut off its object (a teddy's head, apart from its body by a
-    /// depth step) grows into the whole once the two pieces are one detection; a
-    /// detection mostly made of something else stays out.
+    /// that clustering cut off from the rest of its object (a teddy's front, parted from
+    /// its body by a depth step) grows into the whole once the two pieces are one
+    /// detection; a detection mostly made of something else stays out.
     #[serde(default = "default_grow_overlap")]
     pub grow_min_overlap: f64,
     /// Low-pass factor on the output trajectory, in [0, 1); 0 outputs the raw estimate.
