@@ -745,21 +745,21 @@ impl Reference {
             if (Vector3::from(o.centroid) - t).norm() > reach {
                 continue;
             }
-            let pts: Vec<[f64; 3]> = o
+            let (mut finite, mut on) = (0usize, 0usize);
+            for p in o
                 .cloud
                 .points
                 .iter()
                 .filter(|p| flow_core::cloud::is_finite(p))
-                .map(crate::geom::to_f64)
-                .collect();
-            if pts.is_empty() {
+            {
+                finite += 1;
+                let q = crate::geom::to_f64(p);
+                on += usize::from(index.nearest_within(&q, max_distance).is_some());
+            }
+            if finite == 0 {
                 continue;
             }
-            let on = pts
-                .iter()
-                .filter(|q| index.nearest_within(q, max_distance).is_some())
-                .count();
-            let share = on as f64 / pts.len() as f64;
+            let share = on as f64 / finite as f64;
             if best.is_none_or(|(b, _)| share > b) {
                 best = Some((share, i));
             }
