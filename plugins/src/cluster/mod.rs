@@ -1,17 +1,19 @@
 //! Clustering: DBSCAN (Open3D semantics), Euclidean cluster extraction and region growing
-//! (PCL semantics).
+//! (PCL semantics), and the ground truth's own segmentation (`cluster.truth`).
 //! Each takes a cloud and outputs `objects`; each frame notes `clusters`, `unclustered`,
 //! `largest` and `smallest` (cluster sizes) in the run summary's frame metrics.
 
 mod dbscan;
 mod euclidean;
 mod region_growing;
+mod truth;
 
 pub use dbscan::{AutoWord, Border, Dbscan, DbscanParams, Eps, auto_eps, dbscan, dbscan_indexed};
 pub use euclidean::{
     Euclidean, EuclideanParams, Oversize, euclidean_clusters, euclidean_clusters_with,
 };
 pub use region_growing::{Growth, RegionGrowing, RegionGrowingParams, region_growing};
+pub use truth::{TruthClusters, TruthParams};
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,6 +27,7 @@ pub fn register(r: &mut Registry) {
     r.add(Dbscan);
     r.add(Euclidean);
     r.add(RegionGrowing);
+    r.add(TruthClusters);
 }
 
 /// Points sampled for the spacing check.
