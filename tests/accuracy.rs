@@ -8,6 +8,10 @@
 //! The floors are the figures this graph reaches (docs/performance.md, "Classifiers
 //! (issue 7)") less a small margin, so a regression fails; the issue's targets (≥ 0.99 on
 //! `separated` and `piled`, ≥ 0.95 on `arbitrary`) are printed next to them and not met.
+//!
+//! Also PointNet on the primitive shapes (issue 8's target, ≥ 0.90 on partial views of the
+//! YCB-like sizes after training on `aps_error`).
+//!
 //! Release only (a debug build trains for minutes):
 //! `cargo test --release --test accuracy -- --ignored --nocapture`.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: a failure is the report
@@ -118,4 +122,31 @@ fn binpick_recognition_per_condition_trained_on_60_tested_on_30() {
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
+}
+
+#[test]
+#[ignore = "release-mode test: trains PointNet for 10 epochs on 591 shapes (about 80 s on 2 cores)"]
+fn primitives_pointnet_recognises_partial_views_of_ycb_sizes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let o = flow(&[
+        "run",
+        "graphs/primitives-pointnet.yaml",
+        "--models",
+        dir.path().join("models").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let s = summary(&out);
+    assert_eq!(s["frames"].as_u64(), Some(560));
+    let r = &s["metrics"]["recognition"];
+    let acc = r["classification_accuracy"].as_f64().unwrap();
+    println!(
+        "PointNet on ycb_similar partial views: accuracy {acc:.4} (issue target 0.90) · \
+         confusion {}",
+        r["confusion"]["matrix"]
+    );
+    // Issue 8's target is 0.90; 10 epochs measured 0.98–0.99 (docs/performance.md).
+    assert!(acc >= 0.95, "accuracy {acc}");
 }

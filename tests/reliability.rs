@@ -515,6 +515,28 @@ fn primitives_results_are_byte_identical_for_any_thread_count_and_run() {
 }
 
 #[test]
+fn primitives_pointnet_results_are_byte_identical_for_any_thread_count_and_run() {
+    // PCA-aligned views, the paper's network at a tenth of its width, one epoch.
+    let n = same_for_any_thread_count_and_run(
+        "run",
+        "graphs/primitives-pointnet.yaml",
+        &[
+            "--set",
+            "source.frames=10",
+            "--set",
+            "train.frames=40",
+            "--set",
+            "classify.epochs=1",
+            "--set",
+            "classify.width=0.1",
+            "--set",
+            "out.timings=false",
+        ],
+    );
+    assert!(n >= 11, "10 frames and the model: {n}");
+}
+
+#[test]
 fn binpick_clustering_sweep_is_byte_identical_for_any_thread_count_and_run() {
     // The sweep writes no per-frame files: its three points' summaries are compared.
     same_for_any_thread_count_and_run(

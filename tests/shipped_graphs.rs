@@ -418,6 +418,77 @@ fn primitives_mlp_recognises_partial_views_of_ycb_sizes() {
 }
 
 #[test]
+fn binpick_with_the_true_segmentation_scores_the_classifier_alone() {
+    // `cluster.truth` in place of region growing: the segmentation scores perfect, so the
+    // recognition scores are the forest's own.
+    let d = tempfile::tempdir().unwrap();
+    let graph = shrunk(
+        "graphs/binpick.yaml",
+        d.path(),
+        &[(
+            "plugin: cluster.region_growing, in: floor.rest, params: {radius_m: 0.008, \
+             smoothness_deg: 15, curvature_threshold: 1.0, normals_k: 20, min_size: 60, \
+             small_regions: isolated}}",
+            "plugin: cluster.truth, in: floor.rest}",
+        )],
+    );
+    let out = d.path().join("out");
+    let o = flow(&[
+        "run",
+        &graph,
+        "--set",
+        "source.scenes=3",
+        "--set",
+        "train.scenes=6",
+        "--set",
+        "classify.n_trees=20",
+        "--models",
+        d.path().join("models").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let m = &summary(&out)["metrics"];
+    let seg = &m["segmentation"];
+    for k in ["clustering_accuracy", "ari", "precision", "recall"] {
+        let v = seg[k].as_f64().unwrap();
+        assert!(v > 0.999, "{k} {v}: {seg}");
+    }
+    let r = &m["recognition"];
+    assert_eq!(r["missed"], 0, "{r}");
+    assert_eq!(r["false_positives"].as_f64(), Some(0.0), "{r}");
+}
+
+#[test]
+fn primitives_pointnet_trains_on_aligned_views_and_labels_every_shape() {
+    // A small network for two epochs on 60 shapes: the graph's wiring, not its accuracy
+    // (that is `tests/accuracy.rs`, release only).
+    let d = tempfile::tempdir().unwrap();
+    let o = flow(&[
+        "run",
+        "graphs/primitives-pointnet.yaml",
+        "--set",
+        "train.frames=60",
+        "--set",
+        "source.frames=30",
+        "--set",
+        "classify.epochs=2",
+        "--set",
+        "classify.width=0.1",
+        "--models",
+        d.path().join("models").to_str().unwrap(),
+        "--out",
+        d.path().join("out").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let s = summary(&d.path().join("out"));
+    assert_eq!(s["frames"], 30);
+    let r = &s["metrics"]["recognition"];
+    assert_eq!(r["unlabeled"], 0, "{r}");
+    assert_eq!(r["objects"].as_f64(), Some(30.0), "{r}");
+}
+
+#[test]
 fn compare_primitives_runs_mlp_rbf_and_pointnet_with_mann_whitney_tests() {
     let d = tempfile::tempdir().unwrap();
     let out = d.path().join("cmp");

@@ -22,7 +22,7 @@ use super::layers::{Block, Dense, Pass, Store, dropout};
 use super::net::{
     Architecture, DeepNode, LoopConfig, Network, OptimizerConfig, objects_in, objects_out,
 };
-use super::recipe::{Augment, Axis, Centre, Recipe, Sampling, Scale};
+use super::recipe::{Align, Augment, Axis, Centre, Recipe, Sampling, Scale};
 
 type CResult<T> = candle_core::Result<T>;
 
@@ -51,6 +51,10 @@ pub struct PointNetParams {
     /// Scaling: `unit_sphere` (default), `max_abs`, `bbox_diagonal` or `none`.
     #[serde(default)]
     pub scale: Scale,
+    /// Turning before scaling: `none` (default) or `pca` (principal axes become x, y, z;
+    /// set `augment: {rotate: false}` with it, or the rotation about `up` undoes it).
+    #[serde(default)]
+    pub align: Align,
     /// Up axis of the training rotation: `x`, `y` (default, as ModelNet) or `z`.
     #[serde(default)]
     pub up: Axis,
@@ -177,6 +181,7 @@ impl PointNetParams {
             leaf_m: self.leaf_m,
             centre: self.centre,
             scale: self.scale,
+            align: self.align,
             up: self.up,
             augment: self.augment.clone(),
         }

@@ -13,6 +13,8 @@ use flow_core::prelude::*;
 use rand::Rng;
 use serde::Serialize;
 
+use crate::geom::{mean_and_covariance, sorted_eigen};
+
 /// How `points` points are chosen from an object's (voxelised) points.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
@@ -50,6 +52,26 @@ pub enum Scale {
     BboxDiagonal,
     /// Not scaled (metres stay metres).
     None,
+}
+
+/// How the cloud is turned before it is scaled.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Align {
+    /// Kept as sensed.
+    #[default]
+    None,
+    /// Expressed in the object's principal axes (largest variance first), each axis
+    /// pointing to the side of positive third moment: the same input however the object
+    /// lies, the canonical frame of `describe.projection` (sign fixed by the shape here).
+    Pca,
+}
+
+impl Align {
+    /// `true` for [`Align::None`] (left out of saved headers, so older models still load).
+    pub fn is_none(&self) -> bool {
+        *self == Align::None
+    }
 }
 
 /// A coordinate axis.
@@ -137,6 +159,9 @@ pub struct Recipe {
     /// `unit_sphere` (default), `max_abs`, `bbox_diagonal` or `none`.
     #[serde(default)]
     pub scale: Scale,
+    /// `none` (default) or `pca`: the object's principal axes become x, y, z.
+    #[serde(default, skip_serializing_if = "Align::is_none")]
+    pub align: Align,
     /// The up axis the training rotation turns about.
     #[serde(default)]
     pub up: Axis,
@@ -153,6 +178,7 @@ impl Default for Recipe {
             leaf_m: 0.0,
             centre: Centre::default(),
             scale: Scale::default(),
+            align: Align::default(),
             up: Axis::default(),
             augment: Augment::default(),
         }
@@ -202,6 +228,10 @@ impl Recipe {
         if finite.is_empty() {
             return None;
         }
+        let frame = match self.align {
+            Align::None => None,
+            Align::Pca => principal_frame(&finite),
+        };
         let base = if self.leaf_m > 0.0 {
             voxelise(&finite, self.leaf_m)
         } else {
@@ -213,6 +243,9 @@ impl Recipe {
         };
         let mut out: Vec<[f32; 3]> = picked.iter().map(|&i| base[i]).collect();
         fill_by_duplication(&mut out, self.points, rng);
+        if let Some((mean, axes)) = frame {
+            to_frame(&mut out, &mean, &axes);
+        }
         normalise(&mut out, self.centre, self.scale);
         Some(out)
     }
@@ -232,6 +265,41 @@ impl Recipe {
                 }
             }
         }
+    }
+}
+
+/// The centroid and principal axes (rows, largest variance first) of `points`, each axis
+/// signed so that the points' third moment along it is non-negative; `None` for an empty
+/// cloud. Reflections are allowed: the frame depends on the shape alone.
+pub fn principal_frame(points: &[[f32; 3]]) -> Option<([f64; 3], [[f64; 3]; 3])> {
+    let all: Vec<usize> = (0..points.len()).collect();
+    let (mean, cov) = mean_and_covariance(points, &all)?;
+    let (_, vectors) = sorted_eigen(&cov);
+    let mut axes = [2, 1, 0].map(|k| {
+        let v = vectors.column(k);
+        [v[0], v[1], v[2]]
+    });
+    let mean = [mean.x, mean.y, mean.z];
+    for axis in axes.iter_mut() {
+        let third: f64 = points
+            .iter()
+            .map(|p| {
+                let t: f64 = (0..3).map(|a| (f64::from(p[a]) - mean[a]) * axis[a]).sum();
+                t * t * t
+            })
+            .sum();
+        if third < 0.0 {
+            *axis = axis.map(|v| -v);
+        }
+    }
+    Some((mean, axes))
+}
+
+/// Expresses `cloud` in the frame of origin `mean` and axes `axes` (rows).
+pub fn to_frame(cloud: &mut [[f32; 3]], mean: &[f64; 3], axes: &[[f64; 3]; 3]) {
+    for p in cloud.iter_mut() {
+        let d = [0, 1, 2].map(|a| f64::from(p[a]) - mean[a]);
+        *p = axes.map(|ax| (ax[0] * d[0] + ax[1] * d[1] + ax[2] * d[2]) as f32);
     }
 }
 
@@ -478,6 +546,98 @@ mod tests {
         let mut c = base.clone();
         normalise(&mut c, Centre::None, Scale::None);
         assert_eq!(c, base);
+    }
+
+    /// An asymmetric solid: a 4 × 2 × 1 box of random points with a bump on one corner,
+    /// so every principal axis has a clear third moment.
+    fn lopsided(seed: u64) -> Vec<[f32; 3]> {
+        let mut r = rng(seed);
+        let mut v: Vec<[f32; 3]> = (0..600)
+            .map(|_| {
+                [
+                    r.random_range(-2.0..2.0),
+                    r.random_range(-1.0..1.0),
+                    r.random_range(-0.5..0.5),
+                ]
+            })
+            .collect();
+        v.extend((0..150).map(|_| {
+            [
+                r.random_range(1.5..2.0),
+                r.random_range(0.6..1.0),
+                r.random_range(0.3..0.5),
+            ]
+        }));
+        v
+    }
+
+    #[test]
+    fn pca_alignment_gives_the_same_cloud_however_the_object_lies() {
+        let r = Recipe {
+            points: 750,
+            align: Align::Pca,
+            augment: Augment {
+                rotate: false,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let base = lopsided(5);
+        // A rotation about a skew axis, a shift, and a mirror image: all the same input.
+        let (s, c) = 1.1f32.sin_cos();
+        let turned: Vec<[f32; 3]> = base
+            .iter()
+            .map(|p| {
+                let q = [c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]];
+                let (s2, c2) = 0.7f32.sin_cos();
+                [
+                    q[0] + 3.0,
+                    c2 * q[1] - s2 * q[2] - 1.0,
+                    s2 * q[1] + c2 * q[2] + 0.5,
+                ]
+            })
+            .collect();
+        let mirrored: Vec<[f32; 3]> = base.iter().map(|p| [-p[0], p[1], p[2]]).collect();
+        // The same seed picks the same points (all of them here, in the same order).
+        let a = r.prepare(&base, &mut rng(9)).unwrap();
+        for other in [&turned, &mirrored] {
+            let b = r.prepare(other, &mut rng(9)).unwrap();
+            let worst = a
+                .iter()
+                .zip(&b)
+                .flat_map(|(p, q)| (0..3).map(move |k| (p[k] - q[k]).abs()))
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-4, "{worst}");
+        }
+        // The long side becomes x, the short one z, and the bump lies on the positive side.
+        let spread = |k: usize| a.iter().map(|p| p[k] * p[k]).sum::<f32>();
+        assert!(spread(0) > spread(1) && spread(1) > spread(2));
+        let third = |k: usize| a.iter().map(|p| p[k].powi(3)).sum::<f32>();
+        assert!((0..3).all(|k| third(k) > 0.0));
+        // Without alignment the turned box stays turned.
+        let plain = Recipe {
+            align: Align::None,
+            ..r.clone()
+        };
+        let a = plain.prepare(&base, &mut rng(9)).unwrap();
+        let b = plain.prepare(&turned, &mut rng(9)).unwrap();
+        assert!(a.iter().zip(&b).any(|(p, q)| (p[0] - q[0]).abs() > 0.1));
+    }
+
+    #[test]
+    fn an_aligned_recipe_is_saved_and_the_default_leaves_headers_as_they_were() {
+        let plain = serde_json::to_value(Recipe::default()).unwrap();
+        assert!(plain.get("align").is_none(), "{plain}");
+        let aligned = Recipe {
+            align: Align::Pca,
+            ..Default::default()
+        };
+        let json = serde_json::to_value(&aligned).unwrap();
+        assert_eq!(json["align"], "pca");
+        let back: Recipe = serde_json::from_value(json).unwrap();
+        assert_eq!(back, aligned);
+        let old: Recipe = serde_json::from_value(plain).unwrap();
+        assert_eq!(old.align, Align::None);
     }
 
     #[test]

@@ -21,7 +21,7 @@ use super::layers::{Dense, Pass, Store, dropout, xavier};
 use super::net::{
     Architecture, DeepNode, LoopConfig, Network, OptimizerConfig, objects_in, objects_out,
 };
-use super::recipe::{Augment, Axis, Centre, Recipe, Sampling, Scale};
+use super::recipe::{Align, Augment, Axis, Centre, Recipe, Sampling, Scale};
 
 type CResult<T> = candle_core::Result<T>;
 
@@ -53,6 +53,10 @@ pub struct VoxNetParams {
     /// `bbox_diagonal` or `none`.
     #[serde(default = "default_scale")]
     pub scale: Scale,
+    /// Turning before scaling: `none` (default) or `pca` (principal axes become x, y, z;
+    /// set `augment: {rotate: false}` with it, or the rotation about `up` undoes it).
+    #[serde(default)]
+    pub align: Align,
     /// Up axis: rotations turn about it, flips and shifts act on the two others.
     #[serde(default)]
     pub up: Axis,
@@ -169,6 +173,7 @@ impl VoxNetParams {
             leaf_m: self.leaf_m,
             centre: self.centre,
             scale: self.scale,
+            align: self.align,
             up: self.up,
             augment: self.augment.clone(),
         }
