@@ -1,5 +1,6 @@
 # `flow compare graphs/compare-binpick.yaml`: the descriptor pipeline of
-# graphs/binpick.yaml (VFH + ESF → random forest) against PointNet on the very same
+# graphs/binpick.yaml (VFH + ESF → random forest) against PointNet (the recipe of
+# graphs/binpick-pointnet.yaml) on the very same
 # frames, clusters and train/test split; every trial retrains both with a new seed.
 # Prints median and range over trials, training time, inference time per object and a
 # Mann–Whitney U test per score; `--report DIR` adds box plots. PointNet trains for
@@ -28,4 +29,4 @@ compare:
   trials: 5
   variants:
     forest: {node: classify, plugin: classify.random_forest, params: {features: [vfh, esf], n_trees: 100}}
-    pointnet: {node: classify, plugin: classify.pointnet, params: {points: 400, up: z, width: 0.5, epochs: 40}}
+    pointnet: {node: classify, plugin: classify.pointnet, params: {points: 400, align: pca, augment: {rotate: false, occlude: 0.5}, width: 0.5, epochs: 40}}

@@ -9,7 +9,8 @@
 //! (issue 7)") less a small margin, so a regression fails; the issue's targets (≥ 0.99 on
 //! `separated` and `piled`, ≥ 0.95 on `arbitrary`) are printed next to them and not met.
 //!
-//! Also PointNet on the primitive shapes (issue 8's target, ≥ 0.90 on partial views of the
+//! The same for `graphs/binpick-pointnet.yaml` (issue 8's targets are the same), and
+//! PointNet on the primitive shapes (issue 8's target, ≥ 0.90 on partial views of the
 //! YCB-like sizes after training on `aps_error`).
 //!
 //! Release only (a debug build trains for minutes):
@@ -54,13 +55,51 @@ const FLOORS: [Floor; 3] = [
     },
 ];
 
+/// PointNet's floors in `graphs/binpick-pointnet.yaml` (same protocol; the segmentation
+/// is the same, so are its floors).
+const POINTNET_FLOORS: [Floor; 3] = [
+    Floor {
+        condition: "separated",
+        classification: 0.92,
+        overall: 0.86,
+        clustering: 0.89,
+        target: 0.99,
+    },
+    Floor {
+        condition: "piled",
+        classification: 0.74,
+        overall: 0.61,
+        clustering: 0.78,
+        target: 0.99,
+    },
+    Floor {
+        condition: "arbitrary",
+        classification: 0.73,
+        overall: 0.63,
+        clustering: 0.81,
+        target: 0.95,
+    },
+];
+
 #[test]
 #[ignore = "release-mode test: trains three forests on 60 scenes each (about a minute on 2 cores)"]
 fn binpick_recognition_per_condition_trained_on_60_tested_on_30() {
+    per_condition("graphs/binpick.yaml", &FLOORS);
+}
+
+#[test]
+#[ignore = "release-mode test: trains PointNet three times on 60 scenes each (about 3 minutes on 2 cores)"]
+fn binpick_pointnet_recognition_per_condition_trained_on_60_tested_on_30() {
+    per_condition("graphs/binpick-pointnet.yaml", &POINTNET_FLOORS);
+}
+
+/// Runs `graph` once per condition (trained on 60 scenes of it, tested on 30 others),
+/// prints the scores beside the floors and the issue's targets, and fails below a floor.
+fn per_condition(graph: &str, floors: &[Floor]) {
     let dir = tempfile::tempdir().unwrap();
     let models = dir.path().join("models");
     let mut failures = Vec::new();
-    for f in &FLOORS {
+    for f in floors {
         let out = dir.path().join(f.condition);
         let sets = [
             format!("train.stacking={}", f.condition),
@@ -69,7 +108,7 @@ fn binpick_recognition_per_condition_trained_on_60_tested_on_30() {
             "source.scenes=30".to_string(),
             "out.timings=false".to_string(),
         ];
-        let mut args = vec!["run", "graphs/binpick.yaml"];
+        let mut args = vec!["run", graph];
         for s in &sets {
             args.extend(["--set", s.as_str()]);
         }
@@ -96,9 +135,9 @@ fn binpick_recognition_per_condition_trained_on_60_tested_on_30() {
         let overall = r["accuracy"].as_f64().unwrap();
         let clustering = by["clustering_accuracy"].as_f64().unwrap();
         println!(
-            "{:<10} classification {classification:.4} (floor {:.2}) · recognition {overall:.4} \
-             (floor {:.2}, issue target {:.2}{}) · clustering {clustering:.4} (floor {:.2}) · \
-             confusion {}",
+            "{graph} {:<10} classification {classification:.4} (floor {:.2}) · recognition \
+             {overall:.4} (floor {:.2}, issue target {:.2}{}) · clustering {clustering:.4} \
+             (floor {:.2}) · confusion {}",
             f.condition,
             f.classification,
             f.overall,

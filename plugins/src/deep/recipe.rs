@@ -113,6 +113,17 @@ pub struct Augment {
     #[serde(default = "default_clip")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub jitter_clip: f64,
+    /// Largest share of a training cloud hidden as if behind another object (0: none):
+    /// the points beyond a plane of random direction, a share drawn from [0, this), are
+    /// replaced by copies of the others and the cloud is prepared again (aligned,
+    /// centred, scaled).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    #[schemars(range(min = 0.0, max = 0.9))]
+    pub occlude: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Default for Augment {
@@ -121,6 +132,7 @@ impl Default for Augment {
             rotate: true,
             jitter_sigma: default_sigma(),
             jitter_clip: default_clip(),
+            occlude: 0.0,
         }
     }
 }
@@ -250,8 +262,11 @@ impl Recipe {
         Some(out)
     }
 
-    /// Augments a training cloud in place (rotation about up, clipped jitter).
+    /// Augments a training cloud in place (occlusion, rotation about up, clipped jitter).
     pub fn augment(&self, cloud: &mut [[f32; 3]], rng: &mut impl Rng) {
+        if self.augment.occlude > 0.0 {
+            self.occlude(cloud, rng);
+        }
         if self.augment.rotate {
             let theta = rng.random_range(0.0..std::f32::consts::TAU);
             rotate_about(cloud, self.up, theta);
@@ -300,6 +315,36 @@ pub fn to_frame(cloud: &mut [[f32; 3]], mean: &[f64; 3], axes: &[[f64; 3]; 3]) {
     for p in cloud.iter_mut() {
         let d = [0, 1, 2].map(|a| f64::from(p[a]) - mean[a]);
         *p = axes.map(|ax| (ax[0] * d[0] + ax[1] * d[1] + ax[2] * d[2]) as f32);
+    }
+}
+
+impl Recipe {
+    /// Hides the points beyond a random plane (a share in [0, `occlude`)), fills their
+    /// places with copies of the rest and prepares the cloud again.
+    fn occlude(&self, cloud: &mut [[f32; 3]], rng: &mut impl Rng) {
+        let n = cloud.len();
+        let share = rng.random_range(0.0..self.augment.occlude);
+        let hidden = ((share * n as f64) as usize).min(n.saturating_sub(1));
+        if hidden == 0 {
+            return;
+        }
+        let d = [normal(rng), normal(rng), normal(rng)];
+        let mut order: Vec<(f32, usize)> = cloud
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p[0] * d[0] + p[1] * d[1] + p[2] * d[2], i))
+            .collect();
+        order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let kept: Vec<usize> = order[..n - hidden].iter().map(|&(_, i)| i).collect();
+        for &(_, i) in &order[n - hidden..] {
+            cloud[i] = cloud[kept[rng.random_range(0..kept.len())]];
+        }
+        if self.align == Align::Pca
+            && let Some((mean, axes)) = principal_frame(cloud)
+        {
+            to_frame(cloud, &mean, &axes);
+        }
+        normalise(cloud, self.centre, self.scale);
     }
 }
 
@@ -625,6 +670,54 @@ mod tests {
     }
 
     #[test]
+    fn occlusion_hides_one_side_and_prepares_the_cloud_again() {
+        let r = Recipe {
+            points: 750,
+            augment: Augment {
+                rotate: false,
+                jitter_sigma: 0.0,
+                jitter_clip: 0.0,
+                occlude: 0.8,
+            },
+            ..Default::default()
+        };
+        let prepared = r.prepare(&lopsided(2), &mut rng(4)).unwrap();
+        let distinct = |c: &[[f32; 3]]| {
+            let mut k: Vec<[u32; 3]> = c.iter().map(|p| p.map(f32::to_bits)).collect();
+            k.sort_unstable();
+            k.dedup();
+            k.len()
+        };
+        assert_eq!(distinct(&prepared), 750);
+        let mut hidden_any = false;
+        for seed in 0..8 {
+            let mut c = prepared.clone();
+            r.augment(&mut c, &mut rng(seed));
+            assert_eq!(c.len(), 750);
+            // Centred and scaled again.
+            let mean: [f32; 3] = [0, 1, 2].map(|k| c.iter().map(|p| p[k]).sum::<f32>() / 750.0);
+            assert!(mean.iter().all(|m| m.abs() < 1e-4), "{mean:?}");
+            let radius = c
+                .iter()
+                .map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
+                .fold(0.0f32, f32::max);
+            assert!((radius - 1.0).abs() < 1e-5);
+            // At most 80 % of the points hidden, their places taken by copies.
+            let left = distinct(&c);
+            assert!(left >= 150, "{left}");
+            hidden_any |= left < 600;
+            // The same seed hides the same points.
+            let mut again = prepared.clone();
+            r.augment(&mut again, &mut rng(seed));
+            assert_eq!(again, c);
+        }
+        assert!(hidden_any);
+        // Off by default, and left out of saved headers then.
+        let json = serde_json::to_value(Augment::default()).unwrap();
+        assert!(json.get("occlude").is_none(), "{json}");
+    }
+
+    #[test]
     fn an_aligned_recipe_is_saved_and_the_default_leaves_headers_as_they_were() {
         let plain = serde_json::to_value(Recipe::default()).unwrap();
         assert!(plain.get("align").is_none(), "{plain}");
@@ -671,6 +764,7 @@ mod tests {
                 rotate: false,
                 jitter_sigma: 1.0,
                 jitter_clip: 0.05,
+                occlude: 0.0,
             },
             ..r
         };

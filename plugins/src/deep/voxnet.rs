@@ -121,6 +121,7 @@ fn default_augment() -> Augment {
         rotate: true,
         jitter_sigma: 0.0,
         jitter_clip: 0.0,
+        occlude: 0.0,
     }
 }
 fn default_flip() -> f64 {
