@@ -58,7 +58,7 @@ pub struct PointNetParams {
     /// Up axis of the training rotation: `x`, `y` (default, as ModelNet) or `z`.
     #[serde(default)]
     pub up: Axis,
-    /// Training augmentation: `{rotate, jitter_sigma, jitter_clip}`.
+    /// Training augmentation: `{rotate, jitter_sigma, jitter_clip, occlude}`.
     #[serde(default)]
     pub augment: Augment,
     /// Multiplier of every layer width (1: the paper's network; smaller for quick tests).

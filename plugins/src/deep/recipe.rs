@@ -5,9 +5,12 @@
 //!
 //! Preparation, in order: an optional voxel grid (`leaf_m`), then `points` points drawn at
 //! random without replacement or by farthest-point sampling; a cloud with fewer points keeps
-//! all of them and repeats randomly chosen ones to reach the count; then centring and
-//! scaling. Augmentation (training only): a rotation by θ ~ U[0, 2π) about the up axis and a
-//! jitter of every coordinate by clip(N(0, σ²), −clip, clip).
+//! all of them and repeats randomly chosen ones to reach the count; then, with `align: pca`,
+//! the turn into the object's principal axes (computed on all its finite points); then
+//! centring and scaling. Augmentation (training only): optionally a random share of the
+//! points hidden behind a plane (`occlude`, the cloud then prepared again), a rotation by
+//! θ ~ U[0, 2π) about the up axis and a jitter of every coordinate by
+//! clip(N(0, σ²), −clip, clip).
 
 use flow_core::prelude::*;
 use rand::Rng;
@@ -226,6 +229,12 @@ impl Recipe {
                 "must be ≥ 0",
             ));
         }
+        if !(0.0..=0.9).contains(&a.occlude) {
+            v.push(ParamIssue::new(
+                format!("{prefix}augment.occlude"),
+                "must be a share from 0 to 0.9",
+            ));
+        }
         v
     }
 
@@ -281,6 +290,34 @@ impl Recipe {
             }
         }
     }
+
+    /// Hides the points beyond a random plane (a share in [0, `occlude`)), fills their
+    /// places with copies of the rest and prepares the cloud again.
+    fn occlude(&self, cloud: &mut [[f32; 3]], rng: &mut impl Rng) {
+        let n = cloud.len();
+        let share = rng.random_range(0.0..self.augment.occlude);
+        let hidden = ((share * n as f64) as usize).min(n.saturating_sub(1));
+        if hidden == 0 {
+            return;
+        }
+        let d = [normal(rng), normal(rng), normal(rng)];
+        let mut order: Vec<(f32, usize)> = cloud
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p[0] * d[0] + p[1] * d[1] + p[2] * d[2], i))
+            .collect();
+        order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let kept: Vec<usize> = order[..n - hidden].iter().map(|&(_, i)| i).collect();
+        for &(_, i) in &order[n - hidden..] {
+            cloud[i] = cloud[kept[rng.random_range(0..kept.len())]];
+        }
+        if self.align == Align::Pca
+            && let Some((mean, axes)) = principal_frame(cloud)
+        {
+            to_frame(cloud, &mean, &axes);
+        }
+        normalise(cloud, self.centre, self.scale);
+    }
 }
 
 /// The centroid and principal axes (rows, largest variance first) of `points`, each axis
@@ -315,36 +352,6 @@ pub fn to_frame(cloud: &mut [[f32; 3]], mean: &[f64; 3], axes: &[[f64; 3]; 3]) {
     for p in cloud.iter_mut() {
         let d = [0, 1, 2].map(|a| f64::from(p[a]) - mean[a]);
         *p = axes.map(|ax| (ax[0] * d[0] + ax[1] * d[1] + ax[2] * d[2]) as f32);
-    }
-}
-
-impl Recipe {
-    /// Hides the points beyond a random plane (a share in [0, `occlude`)), fills their
-    /// places with copies of the rest and prepares the cloud again.
-    fn occlude(&self, cloud: &mut [[f32; 3]], rng: &mut impl Rng) {
-        let n = cloud.len();
-        let share = rng.random_range(0.0..self.augment.occlude);
-        let hidden = ((share * n as f64) as usize).min(n.saturating_sub(1));
-        if hidden == 0 {
-            return;
-        }
-        let d = [normal(rng), normal(rng), normal(rng)];
-        let mut order: Vec<(f32, usize)> = cloud
-            .iter()
-            .enumerate()
-            .map(|(i, p)| (p[0] * d[0] + p[1] * d[1] + p[2] * d[2], i))
-            .collect();
-        order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let kept: Vec<usize> = order[..n - hidden].iter().map(|&(_, i)| i).collect();
-        for &(_, i) in &order[n - hidden..] {
-            cloud[i] = cloud[kept[rng.random_range(0..kept.len())]];
-        }
-        if self.align == Align::Pca
-            && let Some((mean, axes)) = principal_frame(cloud)
-        {
-            to_frame(cloud, &mean, &axes);
-        }
-        normalise(cloud, self.centre, self.scale);
     }
 }
 
@@ -715,6 +722,21 @@ mod tests {
         // Off by default, and left out of saved headers then.
         let json = serde_json::to_value(Augment::default()).unwrap();
         assert!(json.get("occlude").is_none(), "{json}");
+        // A share outside [0, 0.9] is refused by name.
+        for bad in [-0.1, 0.95, f64::NAN] {
+            let r = Recipe {
+                augment: Augment {
+                    occlude: bad,
+                    ..Default::default()
+                },
+                ..Default::default()
+            };
+            let issues = r.validate("recipe.");
+            assert!(
+                issues.iter().any(|i| i.field == "recipe.augment.occlude"),
+                "{bad}"
+            );
+        }
     }
 
     #[test]
