@@ -1,7 +1,7 @@
 # `flow compare graphs/compare-binpick.yaml`: the descriptor pipeline of
 # graphs/binpick.yaml (VFH + ESF → random forest) against PointNet (the recipe of
-# graphs/binpick-pointnet.yaml) on the very same
-# frames, clusters and train/test split; every trial retrains both with a new seed.
+# graphs/binpick-pointnet.yaml) on the very same frames, clusters and train/test split;
+# every trial retrains both with a new seed.
 # Prints median and range over trials, training time, inference time per object and a
 # Mann–Whitney U test per score; `--report DIR` adds box plots. PointNet trains for
 # minutes per trial on 2 cores: `--trials 2 --set train.scenes=60` for a first look.

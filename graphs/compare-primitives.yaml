@@ -1,10 +1,11 @@
 # `flow compare graphs/compare-primitives.yaml`: the primitive-shape study's comparison —
 # the MLP (6-15-3) and an RBF network (20 Gaussian units) on the projection descriptor
 # against PointNet on the raw points (each view turned into its principal axes first,
-# `align: pca`, as in `graphs/primitives-pointnet.yaml`), each trained on partial views of `aps_error` and
-# tested on partial views of `ycb_similar`, 10 trials (each retrains with a new seed), with
-# a two-sided Mann–Whitney U test per score as the study reported. `--report DIR` draws the
-# box plots. PointNet dominates the time (about 20 s per epoch on 2 cores at width 0.25).
+# `align: pca`, as in `graphs/primitives-pointnet.yaml`), each trained on partial views of
+# `aps_error` and tested on partial views of `ycb_similar`, 10 trials (each retrains with a
+# new seed), with a two-sided Mann–Whitney U test per score as the study reported.
+# `--report DIR` draws the box plots. PointNet dominates the time (about 20 s per epoch
+# on 2 cores at width 0.25).
 # Other training sets: `--set train.set=aps_clean` or `ycb_similar`.
 flow: 1
 name: compare-primitives
