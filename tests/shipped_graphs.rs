@@ -27,6 +27,13 @@ fn check_binpick(dir: &Path, frames: usize, files: &[(&str, &str)]) {
             >= 3.0,
         "{s}"
     );
+    // Every true part is recovered, split, partial, merged or missed, once.
+    let seg = &s["metrics"]["segmentation"];
+    let parts: u64 = ["recovered", "split", "partial", "merged", "missed"]
+        .iter()
+        .map(|k| seg[k].as_u64().unwrap())
+        .sum();
+    assert_eq!(Some(parts), seg["true_objects"].as_u64(), "{seg}");
     for (cond, scene) in files {
         let path = dir.join(cond).join(format!("{scene}.objects.json"));
         let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();

@@ -19,6 +19,11 @@
 //!   IoU with it is at least `iou_threshold`. A true object split into two clusters
 //!   that are each mostly it is not recovered (`split` counts those), nor one merged
 //!   into a cluster it does not dominate.
+//! - **the breakdown** of the true objects not recovered, which with `recovered` adds
+//!   up to `true_objects`: `split` (the majority of two or more objects), `partial` (the
+//!   majority of one object, at an IoU below `iou_threshold`), `merged` (the majority of
+//!   no object, half of its points or more in objects that others dominate) and `missed`
+//!   (the majority of no object, most of its points in none).
 //! - **adjusted Rand index** over the foreground points (true instance ≥ 0) of the
 //!   reference cloud: true partition by instance, predicted by object, the points of no
 //!   object forming one more group; per frame, then averaged over frames with at least
@@ -99,7 +104,8 @@ impl Plugin for Segmentation {
     }
     fn doc(&self) -> &'static str {
         "objects vs true instances by point IoU: precision/recall/F1 at a threshold, mean \
-         best IoU, clustering accuracy per condition, adjusted Rand index"
+         best IoU, clustering accuracy per condition with the parts not recovered counted as \
+         split, partial, merged or missed, adjusted Rand index"
     }
     fn inputs(&self) -> Vec<PortSpec> {
         super::ports("segmented objects to score").0
@@ -128,6 +134,16 @@ pub struct FrameScore {
     pub recovered: usize,
     /// True objects that are the majority of two or more objects.
     pub split: usize,
+    /// True objects that are the majority of one object, at an IoU below the threshold.
+    #[serde(default)]
+    pub partial: usize,
+    /// True objects that are the majority of no object, with half of their points or more
+    /// in objects.
+    #[serde(default)]
+    pub merged: usize,
+    /// True objects that are the majority of no object, with most of their points in none.
+    #[serde(default)]
+    pub missed: usize,
     /// Sum over true objects of their best IoU.
     pub best_iou_sum: f64,
     /// Adjusted Rand index over the foreground points, when defined.
@@ -247,6 +263,9 @@ fn summarize(frames: &[&FrameRecord]) -> Metrics {
     m.insert("mean_best_iou".into(), num(ratio(best, truth as f64)));
     m.insert("recovered".into(), json!(sum(|s| s.recovered)));
     m.insert("split".into(), json!(sum(|s| s.split)));
+    m.insert("partial".into(), json!(sum(|s| s.partial)));
+    m.insert("merged".into(), json!(sum(|s| s.merged)));
+    m.insert("missed".into(), json!(sum(|s| s.missed)));
     m.insert(
         "clustering_accuracy".into(),
         num(ratio(sum(|s| s.recovered) as f64, truth as f64)),
@@ -325,6 +344,7 @@ pub fn score_frame(
     let slot: HashMap<i32, usize> = truth.iter().enumerate().map(|(k, t)| (t.0, k)).collect();
     let mut best = vec![0.0f64; truth.len()];
     let mut majority_of = vec![Vec::<(usize, f64)>::new(); truth.len()];
+    let mut in_objects = vec![0usize; truth.len()];
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for (o, ids) in per_object.iter().enumerate() {
         let mut inter: HashMap<i32, usize> = HashMap::new();
@@ -336,8 +356,9 @@ pub fn score_frame(
             let union = (ids.len() as f64 + truth[g].1 as f64 - n).max(n);
             ratio(n, union).unwrap_or(0.0)
         };
-        for (&id, _) in inter.iter().filter(|(id, _)| **id >= 0) {
+        for (&id, &n) in inter.iter().filter(|(id, _)| **id >= 0) {
             if let Some(&g) = slot.get(&id) {
+                in_objects[g] += n;
                 let iou = iou_with(g);
                 best[g] = best[g].max(iou);
                 if iou >= threshold {
@@ -365,12 +386,22 @@ pub fn score_frame(
         .filter(|v| v.len() == 1 && v[0].1 >= threshold)
         .count();
     let split = majority_of.iter().filter(|v| v.len() >= 2).count();
+    let partial = majority_of
+        .iter()
+        .filter(|v| v.len() == 1 && v[0].1 < threshold)
+        .count();
+    let merged = (0..truth.len())
+        .filter(|&g| majority_of[g].is_empty() && 2 * in_objects[g] >= truth[g].1)
+        .count();
     FrameScore {
         true_objects: truth.len(),
         objects: per_object.len(),
         tp,
         recovered,
         split,
+        partial,
+        merged,
+        missed: truth.len() - recovered - split - partial - merged,
         best_iou_sum: best.iter().sum(),
         ari: adjusted_rand_index(labels),
     }
@@ -449,10 +480,42 @@ mod tests {
             "only instance 1 is one cluster with IoU ≥ 0.5"
         );
         assert_eq!(f.split, 1);
+        assert_eq!(
+            (f.partial, f.merged, f.missed),
+            (0, 1, 0),
+            "instance 2 merged"
+        );
         assert!((f.best_iou_sum - (0.7 + 10.0 / 14.0 + 4.0 / 14.0)).abs() < 1e-12);
         // min_truth_points leaves the small instance out.
         let f = score_frame(&per_object, &s, &[], 0.5, 5);
         assert_eq!(f.true_objects, 2);
+    }
+
+    /// Every true object falls in exactly one of recovered, split, partial, merged, missed.
+    #[test]
+    fn the_breakdown_adds_up_to_the_true_objects() {
+        let s = sizes(&[(0, 10), (1, 6), (2, 10), (3, 10)]);
+        let per_object = vec![
+            // 4 of instance 0's 10 points alone: its majority, IoU 0.4: partial.
+            vec![0; 4],
+            // Instance 2 whole with 3 of instance 1's 6: 2 recovered (IoU 10/13), 1 merged.
+            [vec![2; 10], vec![1; 3]].concat(),
+            // 2 of instance 3's points in a mostly-background object: 3 missed.
+            [vec![3; 2], vec![-1; 3]].concat(),
+        ];
+        let f = score_frame(&per_object, &s, &[], 0.5, 1);
+        let parts = (f.recovered, f.split, f.partial, f.merged, f.missed);
+        assert_eq!(parts, (1, 0, 1, 1, 1));
+        // Half of an instance's points in objects already counts as merged.
+        let per_object = vec![[vec![2; 10], vec![1; 2]].concat()];
+        let f = score_frame(&per_object, &s, &[], 0.5, 1);
+        assert_eq!(
+            (f.merged, f.missed),
+            (0, 3),
+            "1 has 2 of 6 in objects: missed"
+        );
+        let per_object = vec![[vec![2; 10], vec![1; 3]].concat()];
+        assert_eq!(score_frame(&per_object, &s, &[], 0.5, 1).merged, 1);
     }
 
     #[test]
