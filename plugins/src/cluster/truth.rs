@@ -40,14 +40,10 @@ impl Plugin for TruthClusters {
          segmentation, to score classifiers and describers apart from the segmenter"
     }
     fn inputs(&self) -> Vec<PortSpec> {
-        vec![PortSpec::new("cloud", PortType::Cloud, "points to split")]
+        super::ports().0
     }
     fn outputs(&self) -> Vec<PortSpec> {
-        vec![PortSpec::new(
-            "objects",
-            PortType::Objects,
-            "one object per true instance with at least `min_size` points",
-        )]
+        super::ports().1
     }
     fn build(&self, p: TruthParams, _: &BuildContext) -> Result<BuiltNode, String> {
         Ok(BuiltNode::Stateless(Box::new(TruthNode { p })))
@@ -78,10 +74,7 @@ impl Node for TruthNode {
             .into_values()
             .filter(|idx| idx.len() >= self.p.min_size)
             .collect();
-        let n = clusters.len();
-        Ok(Outputs::new()
-            .note("clusters", n as f64)
-            .with("objects", super::to_objects(cloud, clusters)))
+        Ok(super::outputs(cloud, clusters))
     }
 }
 
